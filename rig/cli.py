@@ -1,0 +1,147 @@
+"""``rig``: the bench command line.
+
+Run a simulated session and look at it::
+
+    rig demo                                  # short sim session → demo_out/demo.mcap, prints a summary
+    rig record --sim --seconds 10 --out s.mcap
+    rig inspect s.mcap [--json]
+
+Every subcommand has ``--help``. User errors print one line ``error: ...`` and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+#: modules that add a subcommand group through ``add_parser(subparsers)``
+SUBCOMMAND_MODULES: list[str] = []
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from drivers.base import DriverError
+    from rig.errors import RecorderError, UserError
+
+    errors: list[type[BaseException]] = [UserError, DriverError, RecorderError]
+    try:
+        from calibration.errors import CalibrationError
+
+        errors.append(CalibrationError)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+def _progress_printer(enabled: bool) -> Callable[[float, float, str], None] | None:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, unit="%", desc="session", leave=False, file=sys.stderr,
+               bar_format="{desc}: {bar} {n:.0f}% [{elapsed}]")
+
+    def update(t: float, total: float, phase: str) -> None:
+        bar.set_description(f"session {t:5.1f}/{total:.0f} s  {phase}")
+        bar.n = min(100.0, 100.0 * t / total)
+        bar.refresh()
+        if phase == "done":
+            bar.close()
+
+    return update
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from rig.errors import UserError
+    from rig.inspect import inspect_session
+    from rig.sim_session import PokeSessionConfig, run_poke_session
+
+    if not args.sim:
+        raise UserError("only --sim is available for `rig record`; real benches run `rig run PROTOCOL`")
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise UserError(f"{out.parent}: output directory does not exist")
+    cfg = PokeSessionConfig(seconds=args.seconds, depth_mm=args.depth, poke=not args.no_poke,
+                            pump=not args.no_pump)
+    summary = run_poke_session(out, cfg, progress=_progress_printer(not args.quiet))
+    info = inspect_session(out)
+    print(info.to_text())
+    print(f"simulated {summary.sim_seconds:.1f} s in {summary.wall_seconds:.1f} s wall "
+          f"({summary.sim_seconds / summary.wall_seconds:.2f} sim s per wall s)")
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from rig.inspect import inspect_session
+
+    info = inspect_session(args.file)
+    print(json.dumps(info.to_json(), indent=2) if args.json else info.to_text())
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from rig.demo import run_demo
+
+    return run_demo(Path(args.out), seconds=args.seconds, quiet=args.quiet)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rig", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("demo", help="run a short simulated session, record it and summarise it",
+                       description="Run a simulated poking session on the MuJoCo phantom (2 Hz pumping "
+                                   "plus one poke), record it to MCAP and print what was recorded.")
+    p.add_argument("--out", default="demo_out", help="output directory (default: %(default)s)")
+    p.add_argument("--seconds", type=float, default=10.0, help="session length in sim seconds")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("record", help="record a session to an MCAP file",
+                       description="Record a session. With --sim, the in-process simulated bench runs a "
+                                   "pumped phantom with one poke (rest → push → lock → release).")
+    p.add_argument("--sim", action="store_true", help="use the simulated bench")
+    p.add_argument("--seconds", type=float, default=10.0, help="session length in seconds")
+    p.add_argument("--depth", type=float, default=4.0, help="poke depth below the rest surface, mm")
+    p.add_argument("--no-poke", action="store_true", help="natural motion only (pumping, no contact)")
+    p.add_argument("--no-pump", action="store_true", help="no pumping")
+    p.add_argument("--out", required=True, help="output .mcap path")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("inspect", help="list topics, message counts, rates and duration of a session",
+                       description="Summarise a session file: topics, types, message counts, rates, "
+                                   "duration, metadata records and attachments.")
+    p.add_argument("file", help="an .mcap session file")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_inspect)
+
+    for module_name in SUBCOMMAND_MODULES:
+        importlib.import_module(module_name).add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rig``; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except _user_errors() as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,231 @@
+"""In-process sim twins of the four bench devices, all backed by one :class:`~sim.world.SimWorld`.
+
+They implement the same role interfaces as the real drivers (``drivers.base``), so a session runs
+unchanged on either. Samples are emitted from the world's step loop at the twin's rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.base import (
+    Arm,
+    ArmStateSample,
+    Camera,
+    CommandRecord,
+    DeviceEvent,
+    DeviceStatus,
+    ForceTorqueSensor,
+    ImageSample,
+    PressureRegulator,
+    PressureSample,
+    SafetyError,
+    WrenchSample,
+)
+from drivers.limits import MotionLimits
+from sim.world import SimWorld
+
+FSM_STANDBY = 33
+FSM_MOVING = 25
+FSM_ESTOP = 5
+
+
+class _Twin:
+    """Shared connect/close for twins: nothing to open, just the world to hang on to."""
+
+    world: SimWorld
+
+    def connect(self) -> None:  # type: ignore[misc]
+        self.status = DeviceStatus.CONNECTED  # type: ignore[attr-defined]
+
+    def close(self) -> None:  # type: ignore[misc]
+        self.stop()  # type: ignore[attr-defined]
+        self.world.remove_task(self.name)  # type: ignore[attr-defined]
+        self.status = DeviceStatus.CLOSED  # type: ignore[attr-defined]
+
+
+class SimCamera(_Twin, Camera):
+    """Renders the phantom camera at sim times k/fps.
+
+    :param world: the shared world.
+    :param fps: frame rate.
+    """
+
+    def __init__(self, world: SimWorld, *, name: str = "camera", fps: float = 30.0):
+        super().__init__(name)
+        self.world = world
+        self.fps = fps
+        cfg = world.phantom.config
+        self.width, self.height = cfg.width, cfg.height
+        self.intrinsics = world.phantom.camera_matrix()
+        self._seq = 0
+
+    def start(self) -> None:
+        super().start()
+        self.world.add_task(self.name, self.fps, self._capture)
+
+    def stop(self) -> None:
+        if self.status is DeviceStatus.RUNNING:
+            self.world.remove_task(self.name)
+        super().stop()
+
+    def _capture(self, t_ns: int) -> None:
+        image = self.world.phantom.render()
+        meta = {"K": self.intrinsics, "sim_time_s": self.world.time_s}
+        self._emit(ImageSample(t_device_ns=t_ns - self.world.t0_ns, t_host_ns=t_ns, seq=self._seq,
+                               image=image, meta=meta))
+        self._seq += 1
+
+
+class SimForceTorque(_Twin, ForceTorqueSensor):
+    """The F/T sensor at the flange: contact load plus tool weight, minus the tare bias, plus noise.
+
+    :param rate_hz: sample rate; at most the physics rate (300 Hz by default).
+    :param noise_n: standard deviation of force noise (torque noise is noise_n × 0.01 m).
+    :param seed: seed of the noise generator, so runs are identical.
+    """
+
+    def __init__(self, world: SimWorld, *, name: str = "ft", rate_hz: float = 300.0, noise_n: float = 0.01,
+                 seed: int = 0):
+        super().__init__(name)
+        self.world = world
+        self.rate_hz = min(rate_hz, 1.0 / world.phantom.config.timestep_s)
+        self.noise_n = noise_n
+        self._rng = np.random.default_rng(seed)
+        self._bias = np.zeros(6)
+        self._seq = 0
+
+    def raw(self) -> np.ndarray:
+        force, torque = self.world.phantom.ft_wrench()
+        return np.concatenate([force, torque])
+
+    def tare(self) -> None:
+        self._bias = self.raw()
+
+    def start(self) -> None:
+        super().start()
+        self.world.add_task(self.name, self.rate_hz, self._sample)
+
+    def stop(self) -> None:
+        if self.status is DeviceStatus.RUNNING:
+            self.world.remove_task(self.name)
+        super().stop()
+
+    def _sample(self, t_ns: int) -> None:
+        noise = self._rng.standard_normal(6) * self.noise_n * np.array([1, 1, 1, 0.01, 0.01, 0.01])
+        w = self.raw() - self._bias + noise
+        self._emit(WrenchSample(t_device_ns=t_ns - self.world.t0_ns, t_host_ns=t_ns, seq=self._seq % 65536,
+                                force_n=(float(w[0]), float(w[1]), float(w[2])),
+                                torque_nm=(float(w[3]), float(w[4]), float(w[5]))))
+        self._seq += 1
+
+
+class SimArm(_Twin, Arm):
+    """The arm: trapezoidal flange moves checked against motion limits; state polled at ``rate_hz``.
+
+    The twin has no joint model: ``joints_deg`` is empty and the pose is the welded tool's.
+
+    :param limits: workspace and speed limits; every move is checked before it starts.
+    """
+
+    def __init__(self, world: SimWorld, *, name: str = "arm", rate_hz: float = 100.0,
+                 limits: MotionLimits | None = None):
+        super().__init__(name)
+        self.world = world
+        self.rate_hz = rate_hz
+        self.limits = limits or MotionLimits()
+        self._seq = 0
+        self._estop = False
+
+    def start(self) -> None:
+        super().start()
+        self.world.add_task(self.name, self.rate_hz, self._poll)
+
+    def stop(self) -> None:
+        if self.status is DeviceStatus.RUNNING:
+            self.world.remove_task(self.name)
+        super().stop()
+
+    def move_linear(self, pose: tuple[float, ...], *, speed_mm_s: float, acc_mm_s2: float = 500.0) -> None:
+        if self._estop:
+            raise SafetyError(f"{self}: motion blocked after e-stop or error; call reset() first")
+        self.limits.check_motion(tuple(pose), speed_mm_s=speed_mm_s, acc_mm_s2=acc_mm_s2)
+        t = self.world.now_ns()
+        self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="MoveL",
+                                 args=(*pose, speed_mm_s, acc_mm_s2)))
+        self.world.move_flange(tuple(pose), speed=speed_mm_s, acc=acc_mm_s2)
+
+    def stop_motion(self) -> None:
+        t = self.world.now_ns()
+        self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="GrpStop"))
+        self.world.stop_flange()
+
+    def trigger_estop(self, detail: str = "injected") -> None:
+        """Simulate the e-stop button: motion stops and stays blocked until :meth:`reset`."""
+        self.world.stop_flange()
+        self._estop = True
+        t = self.world.now_ns()
+        self._emit(DeviceEvent(t_device_ns=t, t_host_ns=t, seq=self._seq, kind="estop", detail=detail))
+
+    def reset(self) -> None:
+        self._estop = False
+
+    def is_moving(self) -> bool:
+        return self.world.moving()
+
+    def read_state(self) -> ArmStateSample:
+        t = self.world.now_ns()
+        moving = self.world.moving()
+        fsm = FSM_ESTOP if self._estop else (FSM_MOVING if moving else FSM_STANDBY)
+        return ArmStateSample(t_device_ns=t - self.world.t0_ns, t_host_ns=t, seq=self._seq, joints_deg=(),
+                              pose=self.world.phantom.tool_pose(), fsm=fsm, moving=moving,
+                              error=False, estop=self._estop)
+
+    def _poll(self, _t_ns: int) -> None:
+        self._emit(self.read_state())
+        self._seq += 1
+
+
+class SimRegulator(_Twin, PressureRegulator):
+    """The pressure regulator: setpoints go to the phantom's chamber; pressure measured at ``rate_hz``.
+
+    :param max_pressure_bar: hard limit; higher setpoints are refused before they reach the chamber.
+    """
+
+    def __init__(self, world: SimWorld, *, name: str = "regulator", rate_hz: float = 50.0,
+                 max_pressure_bar: float = 0.5):
+        super().__init__(name)
+        self.world = world
+        self.rate_hz = rate_hz
+        self.max_pressure_bar = max_pressure_bar
+        self._seq = 0
+        self._set_seq = 0
+
+    def start(self) -> None:
+        super().start()
+        self.world.add_task(self.name, self.rate_hz, self._poll)
+
+    def stop(self) -> None:
+        if self.status is DeviceStatus.RUNNING:
+            self.world.remove_task(self.name)
+        super().stop()
+
+    def set_pressure(self, pressure_bar: float) -> None:
+        if not -0.0 <= pressure_bar <= self.max_pressure_bar:
+            raise SafetyError(f"{self}: setpoint {pressure_bar} bar is outside [0, {self.max_pressure_bar}] bar")
+        self.world.phantom.set_pressure_pa(pressure_bar * 1e5)
+        t = self.world.now_ns()
+        self._emit(PressureSample(t_device_ns=t - self.world.t0_ns, t_host_ns=t, seq=self._set_seq,
+                                  pressure_bar=pressure_bar, kind="setpoint"))
+        self._set_seq += 1
+
+    def vent(self) -> None:
+        self.set_pressure(0.0)
+
+    def read_pressure(self) -> float:
+        return self.world.phantom.chamber_pressure_pa() / 1e5
+
+    def _poll(self, t_ns: int) -> None:
+        self._emit(PressureSample(t_device_ns=t_ns - self.world.t0_ns, t_host_ns=t_ns, seq=self._seq,
+                                  pressure_bar=self.read_pressure(), kind="measured"))
+        self._seq += 1

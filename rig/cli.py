@@ -5,6 +5,8 @@ Run a simulated session and look at it::
     rig demo                                  # short sim session → demo_out/demo.mcap, prints a summary
     rig record --sim --seconds 10 --out s.mcap
     rig inspect s.mcap [--json]
+    rig doctor s.mcap [--json]                # quality report with a pass/fail verdict
+    rig recover crashed.mcap                  # rebuild a file a crash left unclosed
 
 Every subcommand has ``--help``. User errors print one line ``error: ...`` and exit with code 2.
 """
@@ -67,6 +69,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.exists():
         raise UserError(f"{out.parent}: output directory does not exist")
+    warn_unclosed(out.parent)
     cfg = PokeSessionConfig(seconds=args.seconds, depth_mm=args.depth, poke=not args.no_poke,
                             pump=not args.no_pump)
     summary = run_poke_session(out, cfg, progress=_progress_printer(not args.quiet))
@@ -74,6 +77,34 @@ def cmd_record(args: argparse.Namespace) -> int:
     print(info.to_text())
     print(f"simulated {summary.sim_seconds:.1f} s in {summary.wall_seconds:.1f} s wall "
           f"({summary.sim_seconds / summary.wall_seconds:.2f} sim s per wall s)")
+    return 0
+
+
+def warn_unclosed(directory: Path) -> None:
+    """Tell the operator about session files a previous run left unclosed, and how to recover them."""
+    from rig.recover import find_unclosed
+
+    for path in find_unclosed(directory):
+        print(f"warning: {path} was left unclosed by a previous run; recover it with `rig recover {path}`",
+              file=sys.stderr)
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from rig.doctor import Thresholds, diagnose, save_sidecar
+
+    thresholds = Thresholds.from_toml(args.thresholds) if args.thresholds else None
+    report = diagnose(args.file, thresholds)
+    print(json.dumps(report.to_json(), indent=2) if args.json else report.to_text())
+    if args.save:
+        save_sidecar(report)
+    return 0 if report.verdict == "pass" else 1
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from rig.recover import recover
+
+    report = recover(args.file, args.out)
+    print(report.to_text())
     return 0
 
 
@@ -123,6 +154,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="an .mcap session file")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("doctor", help="quality report of a session with a pass/fail verdict",
+                       description="Per stream: effective rate, capture-time jitter, sequence gaps and lost "
+                                   "samples, clock-fit residuals, drift and resets; F/T bias drift between "
+                                   "rest phases; pressure tracking error. Exit code 0 on pass, 1 on fail.")
+    p.add_argument("file", help="an .mcap session file")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--thresholds", help="TOML file overriding the pass/fail thresholds")
+    p.add_argument("--save", action="store_true", help="also write FILE.quality.json (read by `rig sessions`)")
+    p.set_defaults(func=cmd_doctor)
+
+    p = sub.add_parser("recover", help="rebuild a session file that a crash left unclosed",
+                       description="Copy every intact (CRC-checked) chunk of an unclosed file into a new "
+                                   "indexed file, verify it, and label it partial with the loss window.")
+    p.add_argument("file", help="the unclosed .mcap file")
+    p.add_argument("--out", help="output path (default: FILE.recovered.mcap)")
+    p.set_defaults(func=cmd_recover)
 
     for module_name in SUBCOMMAND_MODULES:
         importlib.import_module(module_name).add_parser(sub)

@@ -11,6 +11,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from rig.errors import UserError
+from rig.recover import is_closed
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class SessionInfo:
     topics: list[TopicSummary]
     metadata: dict[str, dict[str, str]]
     attachments: list[str]
+    partial: bool = False
 
     @property
     def duration_s(self) -> float:
@@ -58,10 +60,13 @@ class SessionInfo:
             ],
             "metadata": self.metadata,
             "attachments": self.attachments,
+            "partial": self.partial,
         }
 
     def to_text(self) -> str:
         lines = [f"{self.path}  {self.size_bytes / 1e6:.1f} MB  duration {self.duration_s:.2f} s"]
+        if self.partial:
+            lines.append(f"  UNCLOSED FILE: showing its intact chunks; rebuild it with `rig recover {self.path}`")
         width = max([len(t.topic) for t in self.topics] + [5])
         lines.append(f"  {'topic':<{width}}  {'messages':>8}  {'rate Hz':>8}  type")
         for t in self.topics:
@@ -81,6 +86,8 @@ def inspect_session(path: str | Path) -> SessionInfo:
     if p.is_dir():
         raise UserError(f"{p}: is a directory, expected an .mcap file")
     try:
+        if not is_closed(p):
+            return _read_unclosed(p)
         with open(p, "rb") as f:
             return _read(p, f)
     except (McapError, struct.error, ValueError, EOFError, OSError, KeyError, AssertionError) as exc:
@@ -126,3 +133,40 @@ def _read(p: Path, f: Any) -> SessionInfo:
 def _reason(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
+
+
+def _read_unclosed(p: Path) -> SessionInfo:
+    """Summarise the intact records of a file that was never finished."""
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, Channel] = {}
+    counts: dict[int, int] = {}
+    first: dict[int, int] = {}
+    last: dict[int, int] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    with open(p, "rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Message):
+                    cid, t = record.channel_id, record.log_time
+                    counts[cid] = counts.get(cid, 0) + 1
+                    first[cid] = min(first.get(cid, t), t)
+                    last[cid] = max(last.get(cid, t), t)
+        except (McapError, struct.error, ValueError, EOFError, AssertionError):
+            pass  # the torn tail of a crashed recording
+    if not channels and not metadata:
+        raise UserError(f"{p}: not a readable MCAP file (no intact records)")
+    topics = [TopicSummary(topic=ch.topic, schema=schemas.get(ch.schema_id, "?"), count=counts.get(cid, 0),
+                           first_ns=first.get(cid, 0), last_ns=last.get(cid, 0))
+              for cid, ch in sorted(channels.items(), key=lambda kv: kv[1].topic)]
+    return SessionInfo(path=p, size_bytes=p.stat().st_size, start_ns=min(first.values(), default=0),
+                       end_ns=max(last.values(), default=0), topics=topics, metadata=metadata, attachments=[],
+                       partial=True)

@@ -37,7 +37,9 @@ from drivers.base import (
     WrenchSample,
 )
 from rig import messages as msgs
+from rig.clockmodel import OnlineClock
 from rig.errors import RecorderError
+from rig.recover import marker_path
 
 #: Message type of each topic suffix the recorder writes.
 TOPIC_TYPES: dict[str, str] = {
@@ -99,7 +101,10 @@ class Recorder:
     :param flush_interval_s: upper bound on the time between chunk flushes.
     :param queue_size: messages buffered between acquisition threads and the writer.
     :param block_when_full: wait instead of dropping when the queue is full (simulation).
-    :param capture_time: device name, sample → capture time in host ns; default the receive time.
+    :param capture_time: device name, sample → capture time in host ns; default: each device's
+        online clock model (:class:`~rig.clockmodel.OnlineClock`), whose raw pairs and fit go to
+        ``/clock/<device>`` so a reader can refit offline.
+    :param clock_latency_ns: known constant transport latency per device, subtracted from mapped times.
     :param image_encoder: turns an ImageSample into (topic suffix, message dict); default raw rgb8.
     """
 
@@ -115,7 +120,9 @@ class Recorder:
         block_when_full: bool = False,
         capture_time: CaptureTimeFn | None = None,
         image_encoder: Callable[[ImageSample, int], tuple[str, dict[str, Any]]] | None = None,
+        clock_latency_ns: dict[str, int] | None = None,
         overwrite: bool = True,
+        opener: Callable[[Path], Any] | None = None,
     ):
         self.path = Path(path)
         self.anchor = anchor or TimeAnchor.now()
@@ -124,9 +131,12 @@ class Recorder:
         self._initial_metadata = dict(metadata or {})
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
         self._block = block_when_full
-        self._capture_time = capture_time or (lambda _name, s: s.t_host_ns)
+        self._capture_time = capture_time
+        self._clock_latency = dict(clock_latency_ns or {})
+        self.clocks: dict[str, OnlineClock] = {}
         self._image_encoder = image_encoder
         self._overwrite = overwrite
+        self._opener = opener or (lambda p: open(p, "wb"))  # noqa: SIM115 - owned by the writer thread
         self.counts: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         self.error: BaseException | None = None
@@ -148,12 +158,15 @@ class Recorder:
         if not self.path.parent.exists():
             raise RecorderError(f"{self.path.parent}: output directory does not exist")
         try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 - owned by the writer thread
+            self._file = self._opener(self.path)
+            marker_path(self.path).write_text(json.dumps({"pid": os.getpid(), "started_utc_ns": self.anchor.utc_ns}))
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot create ({exc.strerror or exc})") from None
         self._writer = Ros2Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
-        anchor = {"monotonic_ns": str(self.anchor.monotonic_ns), "utc_ns": str(self.anchor.utc_ns)}
+        anchor = {"monotonic_ns": str(self.anchor.monotonic_ns), "utc_ns": str(self.anchor.utc_ns),
+                  "flush_interval_s": str(self.flush_interval_s)}
         self._writer._writer.add_metadata("time_anchor", anchor)
+        self._writer._writer.add_metadata("clock_latency_ns", {k: str(v) for k, v in self._clock_latency.items()})
         for name, record in self._initial_metadata.items():
             self._writer._writer.add_metadata(name, _stringify(record))
         self._file.flush()
@@ -185,6 +198,11 @@ class Recorder:
                     "dropped_total": str(sum(self.dropped.values())),
                 }
                 writer._writer.add_metadata("recorder_stats", stats)
+                writer._writer.add_metadata("clock_models", {
+                    name: json.dumps({"latency_ns": c.latency_ns, "resets": c.resets,
+                                      "offset_ns": c.fit.offset_ns if c.fit else None,
+                                      "drift": c.fit.drift if c.fit else None})
+                    for name, c in self.clocks.items()})
                 for name, record in self._late_metadata.items():
                     writer._writer.add_metadata(name, _stringify(record))
                 for name, data, media_type in self._attachments:
@@ -198,11 +216,18 @@ class Recorder:
                 self._file.close()
             except OSError as exc:
                 self.error = self.error or exc
+        if self.error is None:
+            marker_path(self.path).unlink(missing_ok=True)
         if self.error is not None:
             raise RecorderError(
                 f"{self.path}: write failed ({_why(self.error)}); data up to the last flush is readable, "
                 f"run `rig recover {self.path}`"
             ) from None
+
+    @property
+    def failed(self) -> bool:
+        """True once a write error (disk full, I/O error) has stopped the writer."""
+        return self.error is not None
 
     # ------------------------------------------------------------------ inputs
     def attach(self, device: Device) -> None:
@@ -212,9 +237,16 @@ class Recorder:
 
     def write_sample(self, device: str, sample: Sample) -> None:
         """Route one driver sample to its topic(s); thread-safe, returns without waiting for I/O."""
-        t_cap = self.anchor.to_utc(self._capture_time(device, sample))
-        t_log = self.anchor.to_utc(sample.t_host_ns)
         seq = int(sample.seq)
+        t_log = self.anchor.to_utc(sample.t_host_ns)
+        host_side = isinstance(sample, CommandRecord | DeviceEvent) or (
+            isinstance(sample, PressureSample) and sample.kind == "setpoint")
+        if host_side:
+            t_cap = t_log  # host-side records: written, sent or noticed at host time
+        elif self._capture_time is not None:
+            t_cap = self.anchor.to_utc(self._capture_time(device, sample))
+        else:
+            t_cap = self.anchor.to_utc(self._map_clock(device, sample, seq))
         base = f"/{device}"
         if isinstance(sample, WrenchSample):
             self._put(f"{base}/wrench", "wrench", msgs.wrench_msg(sample, t_cap), t_log, t_cap, seq)
@@ -234,6 +266,32 @@ class Recorder:
             self._put(EVENTS_TOPIC, "events", msg, t_log, t_cap, seq)
         else:
             raise TypeError(f"recorder cannot store {type(sample).__name__} from {device}")
+
+    def _map_clock(self, device: str, sample: Sample, seq: int) -> int:
+        """Capture time in host ns from the device's online clock model; records the raw pair."""
+        clock = self.clocks.get(device)
+        if clock is None:
+            clock = self.clocks[device] = OnlineClock(device, latency_ns=self._clock_latency.get(device, 0))
+        t_cap, reset = clock.update(int(sample.t_device_ns), int(sample.t_host_ns))
+        fit = clock.fit
+        assert fit is not None
+        t_log = self.anchor.to_utc(sample.t_host_ns)
+        pair = {
+            "header": msgs.header(self.anchor.to_utc(t_cap), device),
+            "device": device,
+            "t_device_ns": int(sample.t_device_ns),
+            "t_host_ns": int(sample.t_host_ns),
+            "seq": seq,
+            "offset_ns": float(fit.offset_ns),
+            "drift": float(fit.drift),
+            "residual_ns": float(sample.t_host_ns - fit.to_host(int(sample.t_device_ns))),
+        }
+        self._put(f"/clock/{device}", "clock", pair, t_log, self.anchor.to_utc(t_cap), seq)
+        if reset:
+            self._put(EVENTS_TOPIC, "events",
+                      msgs.event_msg(device, "clock_reset", f"segment {clock.segment}: device time jumped",
+                                     t_log), t_log, t_log, seq)
+        return t_cap
 
     def _put_image(self, base: str, sample: ImageSample, t_log: int, t_cap: int, seq: int) -> None:
         image = sample.image

@@ -15,6 +15,7 @@ from pathlib import Path
 from rig.errors import UserError
 from rig.recorder import Recorder, TimeAnchor
 from sim.phantom import HOME_POSE, SLAB_TOP_M, TOOL_LENGTH_M, PhantomConfig
+from sim.timing import TimingModel
 from sim.twins import SimArm, SimCamera, SimForceTorque, SimRegulator
 from sim.world import SimWorld
 
@@ -33,6 +34,8 @@ class PokeSessionConfig:
     :param ft_rate_hz, arm_rate_hz, pressure_rate_hz: stream rates.
     :param phantom: phantom parameters (size of the images, material, texture).
     :param seed: noise seed of the F/T twin.
+    :param timing: device name → timing model (clock offset, drift, latency, jitter, drops, reset)
+        for timing-realistic twins; the models' constant latencies are handed to the recorder as known.
     """
 
     seconds: float = 10.0
@@ -51,6 +54,7 @@ class PokeSessionConfig:
     poke: bool = True
     seed: int = 0
     phantom: PhantomConfig = field(default_factory=PhantomConfig)
+    timing: dict[str, TimingModel] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.seconds <= 0:
@@ -71,6 +75,8 @@ class SessionSummary:
     counts: dict[str, int]
     dropped: dict[str, int]
     phases: list[tuple[float, str]]
+    truth: dict[str, list[tuple[int, int]]]
+    anchor: TimeAnchor
 
 
 def _contact_flange_z_mm() -> float:
@@ -83,10 +89,11 @@ def run_poke_session(out: str | Path, config: PokeSessionConfig | None = None, *
     cfg = config or PokeSessionConfig()
     wall0 = time.perf_counter()
     world = SimWorld(cfg.phantom, render=True)
-    camera = SimCamera(world, fps=cfg.fps)
-    ft = SimForceTorque(world, rate_hz=cfg.ft_rate_hz, seed=cfg.seed)
-    arm = SimArm(world, rate_hz=cfg.arm_rate_hz)
-    regulator = SimRegulator(world, rate_hz=cfg.pressure_rate_hz)
+    timing = cfg.timing
+    camera = SimCamera(world, fps=cfg.fps, timing=timing.get("camera"))
+    ft = SimForceTorque(world, rate_hz=cfg.ft_rate_hz, seed=cfg.seed, timing=timing.get("ft"))
+    arm = SimArm(world, rate_hz=cfg.arm_rate_hz, timing=timing.get("arm"))
+    regulator = SimRegulator(world, rate_hz=cfg.pressure_rate_hz, timing=timing.get("regulator"))
     devices = [camera, ft, arm, regulator]
     metadata = {
         "session": {"kind": "poke", "backend": "sim", "config": asdict(cfg)},
@@ -94,7 +101,8 @@ def run_poke_session(out: str | Path, config: PokeSessionConfig | None = None, *
     }
     anchor = TimeAnchor(monotonic_ns=0, utc_ns=time.time_ns())
     phases: list[tuple[float, str]] = []
-    rec = Recorder(out, metadata=metadata, anchor=anchor, block_when_full=True)
+    rec = Recorder(out, metadata=metadata, anchor=anchor, block_when_full=True,
+                   clock_latency_ns={name: model.latency_ns for name, model in timing.items()})
     rec.open()
     try:
         for device in devices:
@@ -151,7 +159,9 @@ def run_poke_session(out: str | Path, config: PokeSessionConfig | None = None, *
         rec.close()
         world.close()
     return SessionSummary(path=Path(out), sim_seconds=world.time_s, wall_seconds=time.perf_counter() - wall0,
-                          counts=dict(rec.counts), dropped=dict(rec.dropped), phases=phases)
+                          counts=dict(rec.counts), dropped=dict(rec.dropped), phases=phases,
+                          truth={d.name: list(d.stamper.truth) for d in devices if d.stamper is not None},
+                          anchor=anchor)
 
 
 def _run_while_moving(world: SimWorld, end_ns: int) -> None:

@@ -23,6 +23,7 @@ from drivers.base import (
     WrenchSample,
 )
 from drivers.limits import MotionLimits
+from sim.timing import TimingModel, TimingStamper
 from sim.world import SimWorld
 
 FSM_STANDBY = 33
@@ -31,9 +32,23 @@ FSM_ESTOP = 5
 
 
 class _Twin:
-    """Shared connect/close for twins: nothing to open, just the world to hang on to."""
+    """Shared connect/close and time stamping for twins.
+
+    Without a timing model the device clock is sim time and samples arrive at once; with one
+    (``timing=TimingModel(...)``), stamps get offset, drift, latency, jitter, drops and resets.
+    """
 
     world: SimWorld
+    stamper: TimingStamper | None = None
+
+    def _set_timing(self, timing: TimingModel | None) -> None:
+        self.stamper = TimingStamper(timing) if timing is not None else None
+
+    def _stamps(self, t_ns: int, seq: int) -> tuple[int, int] | None:
+        """(t_device_ns, t_host_ns) for a sample captured now, or None if the model drops it."""
+        if self.stamper is None:
+            return t_ns - self.world.t0_ns, t_ns
+        return self.stamper.stamp(t_ns, seq)
 
     def connect(self) -> None:  # type: ignore[misc]
         self.status = DeviceStatus.CONNECTED  # type: ignore[attr-defined]
@@ -51,9 +66,11 @@ class SimCamera(_Twin, Camera):
     :param fps: frame rate.
     """
 
-    def __init__(self, world: SimWorld, *, name: str = "camera", fps: float = 30.0):
+    def __init__(self, world: SimWorld, *, name: str = "camera", fps: float = 30.0,
+                 timing: TimingModel | None = None):
         super().__init__(name)
         self.world = world
+        self._set_timing(timing)
         self.fps = fps
         cfg = world.phantom.config
         self.width, self.height = cfg.width, cfg.height
@@ -70,10 +87,12 @@ class SimCamera(_Twin, Camera):
         super().stop()
 
     def _capture(self, t_ns: int) -> None:
-        image = self.world.phantom.render()
-        meta = {"K": self.intrinsics, "sim_time_s": self.world.time_s}
-        self._emit(ImageSample(t_device_ns=t_ns - self.world.t0_ns, t_host_ns=t_ns, seq=self._seq,
-                               image=image, meta=meta))
+        stamps = self._stamps(t_ns, self._seq)
+        if stamps is not None:
+            image = self.world.phantom.render()
+            meta = {"K": self.intrinsics, "sim_time_s": self.world.time_s}
+            self._emit(ImageSample(t_device_ns=stamps[0], t_host_ns=stamps[1], seq=self._seq, image=image,
+                                   meta=meta))
         self._seq += 1
 
 
@@ -86,9 +105,10 @@ class SimForceTorque(_Twin, ForceTorqueSensor):
     """
 
     def __init__(self, world: SimWorld, *, name: str = "ft", rate_hz: float = 300.0, noise_n: float = 0.01,
-                 seed: int = 0):
+                 seed: int = 0, timing: TimingModel | None = None):
         super().__init__(name)
         self.world = world
+        self._set_timing(timing)
         self.rate_hz = min(rate_hz, 1.0 / world.phantom.config.timestep_s)
         self.noise_n = noise_n
         self._rng = np.random.default_rng(seed)
@@ -114,9 +134,11 @@ class SimForceTorque(_Twin, ForceTorqueSensor):
     def _sample(self, t_ns: int) -> None:
         noise = self._rng.standard_normal(6) * self.noise_n * np.array([1, 1, 1, 0.01, 0.01, 0.01])
         w = self.raw() - self._bias + noise
-        self._emit(WrenchSample(t_device_ns=t_ns - self.world.t0_ns, t_host_ns=t_ns, seq=self._seq % 65536,
-                                force_n=(float(w[0]), float(w[1]), float(w[2])),
-                                torque_nm=(float(w[3]), float(w[4]), float(w[5]))))
+        stamps = self._stamps(t_ns, self._seq % 65536)
+        if stamps is not None:
+            self._emit(WrenchSample(t_device_ns=stamps[0], t_host_ns=stamps[1], seq=self._seq % 65536,
+                                    force_n=(float(w[0]), float(w[1]), float(w[2])),
+                                    torque_nm=(float(w[3]), float(w[4]), float(w[5]))))
         self._seq += 1
 
 
@@ -129,9 +151,10 @@ class SimArm(_Twin, Arm):
     """
 
     def __init__(self, world: SimWorld, *, name: str = "arm", rate_hz: float = 100.0,
-                 limits: MotionLimits | None = None):
+                 limits: MotionLimits | None = None, timing: TimingModel | None = None):
         super().__init__(name)
         self.world = world
+        self._set_timing(timing)
         self.rate_hz = rate_hz
         self.limits = limits or MotionLimits()
         self._seq = 0
@@ -181,8 +204,13 @@ class SimArm(_Twin, Arm):
                               pose=self.world.phantom.tool_pose(), fsm=fsm, moving=moving,
                               error=False, estop=self._estop)
 
-    def _poll(self, _t_ns: int) -> None:
-        self._emit(self.read_state())
+    def _poll(self, t_ns: int) -> None:
+        stamps = self._stamps(t_ns, self._seq)
+        if stamps is not None:
+            state = self.read_state()
+            self._emit(ArmStateSample(t_device_ns=stamps[0], t_host_ns=stamps[1], seq=self._seq,
+                                      joints_deg=state.joints_deg, pose=state.pose, fsm=state.fsm,
+                                      moving=state.moving, error=state.error, estop=state.estop))
         self._seq += 1
 
 
@@ -193,9 +221,10 @@ class SimRegulator(_Twin, PressureRegulator):
     """
 
     def __init__(self, world: SimWorld, *, name: str = "regulator", rate_hz: float = 50.0,
-                 max_pressure_bar: float = 0.5):
+                 max_pressure_bar: float = 0.5, timing: TimingModel | None = None):
         super().__init__(name)
         self.world = world
+        self._set_timing(timing)
         self.rate_hz = rate_hz
         self.max_pressure_bar = max_pressure_bar
         self._seq = 0
@@ -226,6 +255,8 @@ class SimRegulator(_Twin, PressureRegulator):
         return self.world.phantom.chamber_pressure_pa() / 1e5
 
     def _poll(self, t_ns: int) -> None:
-        self._emit(PressureSample(t_device_ns=t_ns - self.world.t0_ns, t_host_ns=t_ns, seq=self._seq,
-                                  pressure_bar=self.read_pressure(), kind="measured"))
+        stamps = self._stamps(t_ns, self._seq)
+        if stamps is not None:
+            self._emit(PressureSample(t_device_ns=stamps[0], t_host_ns=stamps[1], seq=self._seq,
+                                      pressure_bar=self.read_pressure(), kind="measured"))
         self._seq += 1

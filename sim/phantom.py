@@ -308,10 +308,14 @@ class Phantom:
         return self.renderer.render().copy()
 
     def camera_matrix(self) -> np.ndarray:
-        """Pinhole intrinsics K (3×3, px) of the rendered images, OpenCV convention."""
+        """Pinhole intrinsics K (3×3, px) of the rendered images, OpenCV convention.
+
+        MuJoCo's principal point lands at ((W−1)/2, (H−1)/2) in OpenCV's pixel-centre convention
+        (measured by rendering known points, see tests/sim/test_calib_scene.py).
+        """
         cfg = self.config
         fy = (cfg.height / 2.0) / math.tan(math.radians(cfg.fovy_deg) / 2.0)
-        return np.array([[fy, 0.0, cfg.width / 2.0], [0.0, fy, cfg.height / 2.0], [0.0, 0.0, 1.0]])
+        return np.array([[fy, 0.0, (cfg.width - 1) / 2.0], [0.0, fy, (cfg.height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
     def camera_pose_world(self) -> tuple[np.ndarray, np.ndarray]:
         """(R, t): OpenCV camera axes (x right, y down, z forward) in world, and its position (m)."""

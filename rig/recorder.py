@@ -87,6 +87,7 @@ class _Item:
     log_time: int
     publish_time: int
     sequence: int
+    nbytes: int = 0
 
 
 _STOP = object()
@@ -106,6 +107,10 @@ class Recorder:
         ``/clock/<device>`` so a reader can refit offline.
     :param clock_latency_ns: known constant transport latency per device, subtracted from mapped times.
     :param image_encoder: turns an ImageSample into (topic suffix, message dict); default raw rgb8.
+    :param compression: chunk compression, ``zstd`` (default), ``lz4`` or ``none``; raw 1080p30 video
+        of real (noisy) scenes needs ``lz4`` or ``none`` on a 2-core machine (bench/bench_camera_storage.py).
+    :param max_queue_bytes: bound on image bytes waiting for the writer; beyond it frames are dropped
+        (counted) instead of exhausting memory.
     """
 
     def __init__(
@@ -123,11 +128,20 @@ class Recorder:
         clock_latency_ns: dict[str, int] | None = None,
         overwrite: bool = True,
         opener: Callable[[Path], Any] | None = None,
+        compression: str = "zstd",
+        max_queue_bytes: int = 512 * 1024 * 1024,
     ):
         self.path = Path(path)
         self.anchor = anchor or TimeAnchor.now()
         self.flush_interval_s = flush_interval_s
         self._chunk_size = chunk_size
+        compressions = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in compressions:
+            raise RecorderError(f"compression must be one of {', '.join(compressions)}, got {compression!r}")
+        self._compression = compressions[compression]
+        self._max_queue_bytes = max_queue_bytes
+        self._queued_bytes = 0
+        self._bytes_lock = threading.Lock()
         self._initial_metadata = dict(metadata or {})
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
         self._block = block_when_full
@@ -139,6 +153,8 @@ class Recorder:
         self._opener = opener or (lambda p: open(p, "wb"))  # noqa: SIM115 - owned by the writer thread
         self.counts: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
+        self.encode_errors: Counter[str] = Counter()
+        self.last_encode_error = ""
         self.error: BaseException | None = None
         self._schemas: dict[str, Any] = {}
         self._attachments: list[tuple[str, bytes, str]] = []
@@ -162,7 +178,7 @@ class Recorder:
             marker_path(self.path).write_text(json.dumps({"pid": os.getpid(), "started_utc_ns": self.anchor.utc_ns}))
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot create ({exc.strerror or exc})") from None
-        self._writer = Ros2Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Ros2Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
         anchor = {"monotonic_ns": str(self.anchor.monotonic_ns), "utc_ns": str(self.anchor.utc_ns),
                   "flush_interval_s": str(self.flush_interval_s)}
         self._writer._writer.add_metadata("time_anchor", anchor)
@@ -196,6 +212,8 @@ class Recorder:
                     "messages": json.dumps(dict(self.counts), sort_keys=True),
                     "dropped": json.dumps(dict(self.dropped), sort_keys=True),
                     "dropped_total": str(sum(self.dropped.values())),
+                    "encode_errors": json.dumps(dict(self.encode_errors), sort_keys=True),
+                    "last_encode_error": self.last_encode_error,
                 }
                 writer._writer.add_metadata("recorder_stats", stats)
                 writer._writer.add_metadata("clock_models", {
@@ -307,9 +325,10 @@ class Recorder:
                 return encoder(sample, t_cap)[1]
 
             suffix = getattr(encoder, "topic_suffix", "color")
-            self._put(f"{base}/{suffix}", suffix, build, t_log, t_cap, seq)
+            self._put(f"{base}/{suffix}", suffix, build, t_log, t_cap, seq, nbytes=image.nbytes)
         else:
-            self._put(f"{base}/color", "color", lambda: msgs.image_msg(image, t_cap), t_log, t_cap, seq)
+            self._put(f"{base}/color", "color", lambda: msgs.image_msg(image, t_cap), t_log, t_cap, seq,
+                      nbytes=image.nbytes)
 
     def event(self, kind: str, detail: str = "", *, source: str = "session", t_host_ns: int | None = None) -> None:
         """Record a session event (phase boundary, fault, operator note) at host time ``t_host_ns``."""
@@ -332,18 +351,32 @@ class Recorder:
         """Attach a file (e.g. the calibration bundle), written when the session closes."""
         self._attachments.append((name, bytes(data), media_type))
 
-    def _put(self, topic: str, suffix: str, message: Any, t_log: int, t_pub: int, seq: int) -> None:
+    def _put(self, topic: str, suffix: str, message: Any, t_log: int, t_pub: int, seq: int, *,
+             nbytes: int = 0) -> None:
         if self._closed or self.error is not None:
             self.dropped[topic] += 1
             return
-        item = _Item(topic, TOPIC_TYPES[suffix], message, t_log, t_pub, seq)
+        item = _Item(topic, TOPIC_TYPES[suffix], message, t_log, t_pub, seq, nbytes)
+        if nbytes:
+            with self._bytes_lock:
+                over = self._queued_bytes + nbytes > self._max_queue_bytes and self._queued_bytes > 0
+                if over and not self._block:
+                    self.dropped[topic] += 1
+                    return
+                self._queued_bytes += nbytes
         if self._block:
             self._queue.put(item)
             return
         try:
             self._queue.put_nowait(item)
         except queue.Full:
+            self._release(item)
             self.dropped[topic] += 1
+
+    def _release(self, item: _Item) -> None:
+        if item.nbytes:
+            with self._bytes_lock:
+                self._queued_bytes -= item.nbytes
 
     # ------------------------------------------------------------------ writer thread
     def _run(self) -> None:
@@ -358,15 +391,18 @@ class Recorder:
                 item = None
             if item is _STOP:
                 return
+            if item is not None:
+                self._release(item)
             if item is not None and self.error is None:
                 try:
                     self._write(writer, item)
                 except OSError as exc:
                     self.error = exc
-                except Exception as exc:  # noqa: BLE001 - a bad message must not kill the session
+                except Exception as exc:  # noqa: BLE001 - a bad or dropped message must not kill the session
                     self.dropped[item.topic] += 1
-                    self._encode_errors = getattr(self, "_encode_errors", 0) + 1
-                    self._last_encode_error = repr(exc)
+                    if type(exc).__name__ != "ImageDroppedError":  # the encoder pool's counted drop
+                        self.encode_errors[item.topic] += 1
+                        self.last_encode_error = f"{item.topic}: {exc!r}"
             if self.error is None and time.monotonic() - last_flush >= self.flush_interval_s:
                 try:
                     writer._writer.flush()

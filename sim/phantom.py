@@ -144,7 +144,9 @@ class Phantom:
     Not thread-safe: one owner steps it (see :class:`sim.world.SimWorld`).
 
     :param config: the phantom parameters.
-    :param render: create an offscreen renderer (needs EGL or OSMesa).
+    :param render: allow rendering (needs EGL or OSMesa). The renderer is created on the first
+        :meth:`render` call, so its GL context belongs to the thread that renders (a paced world
+        renders on its stepping thread; EGL contexts cannot move between threads).
     """
 
     def __init__(self, config: PhantomConfig | None = None, *, render: bool = True):
@@ -166,7 +168,8 @@ class Phantom:
         mujoco.mj_forward(m, self.data)
         self._centre_vertex = int(np.argmin(np.linalg.norm(self.surface_vertices()[:, :2], axis=1)
                                             - 1e-3 * self.surface_vertices()[:, 2]))
-        self.renderer = mujoco.Renderer(m, cfg.height, cfg.width) if render else None
+        self._can_render = render
+        self.renderer: mujoco.Renderer | None = None
 
     # ------------------------------------------------------------------ model construction
     def _add_chamber(self, spec: mujoco.MjSpec) -> None:
@@ -302,8 +305,10 @@ class Phantom:
     # ------------------------------------------------------------------ camera
     def render(self) -> np.ndarray:
         """Render the camera view now, shape (H, W, 3) uint8 RGB."""
-        if self.renderer is None:
+        if not self._can_render:
             raise RuntimeError("this Phantom was built with render=False")
+        if self.renderer is None:
+            self.renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
         self.renderer.update_scene(self.data, camera=self._cam)
         return self.renderer.render().copy()
 

@@ -153,7 +153,11 @@ class SimWorld:
         """Step in a background thread so sim time tracks CLOCK_MONOTONIC from now on."""
         if self._pacer is not None:
             return
-        self.t0_ns = time.monotonic_ns() - self._steps * self.dt_ns
+        with self.lock:
+            new_t0 = time.monotonic_ns() - self._steps * self.dt_ns
+            for task in self._tasks:  # keep each task's phase in sim time
+                task.next_ns += new_t0 - self.t0_ns
+            self.t0_ns = new_t0
         self._pacing.set()
         self._pacer = threading.Thread(target=self._pace, name="sim-world", daemon=True)
         self._pacer.start()

@@ -1,0 +1,241 @@
+"""High-level estimator: modes from a natural-motion clip, then contact forces from an interaction clip.
+
+Both steps take a `Clip`, so they run the same on a plain video, a recorded MCAP session, or a
+simulator's frames:
+
+    modes = compute_modes(natural_clip, organ_mask)                    # (H, W) bool mask
+    result = estimate_forces(poke_clip, modes, Roi(box=(x, y, w, h)))  # per-frame u, v, norm
+    result.write_csv("forces.csv")
+
+Image-space axes: u right, v up. Force units are arbitrary (see surgemod.solve).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from surgemod.backend import get_backend
+from surgemod.clip import Clip
+from surgemod.displacement import iter_displacements
+from surgemod.errors import ClipTooShortError, ConfigError, MaskSizeError
+from surgemod.filtering import FilterConfig
+from surgemod.flow import FlowConfig, ToolMask, check_raft_available
+from surgemod.masks import Roi, check_mask
+from surgemod.modes import ModeBasis, ModeConfig, StreamingModes, check_clip_length, modes_from_displacements
+from surgemod.solve import SolveConfig, roi_system, solve_contact_force
+
+__all__ = [
+    "ModesPipelineConfig",
+    "EstimateConfig",
+    "ForceResult",
+    "compute_modes",
+    "estimate_forces",
+    "read_forces_csv",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModesPipelineConfig:
+    """Mode step settings.
+
+    :param streaming: running K-bin DFT (memory O(N·K), default) instead of the full FFT (O(N·T)).
+    :param backend: "numpy", "torch" or "auto" (torch on a CUDA GPU when present).
+    """
+
+    modes: ModeConfig = field(default_factory=ModeConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    filtering: FilterConfig = field(default_factory=FilterConfig)
+    streaming: bool = True
+    backend: str = "numpy"
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("numpy", "torch", "auto"):
+            raise ConfigError("backend", self.backend, "one of numpy, torch, auto")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimateConfig:
+    """Estimate step settings (flow and filtering should match the mode step's)."""
+
+    solve: SolveConfig = field(default_factory=SolveConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    filtering: FilterConfig = field(default_factory=FilterConfig)
+    backend: str = "numpy"
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("numpy", "torch", "auto"):
+            raise ConfigError("backend", self.backend, "one of numpy, torch, auto")
+
+
+def _check_flow(flow: FlowConfig) -> None:
+    if flow.method == "raft":
+        check_raft_available(flow)
+
+
+def compute_modes(
+    clip: Clip,
+    mask: np.ndarray,
+    *,
+    config: ModesPipelineConfig | None = None,
+    tool_mask: ToolMask | None = None,
+    progress: bool = False,
+) -> ModeBasis:
+    """Mode shapes of the natural-motion `clip` over the organ `mask` ((H, W) bool, frame size).
+
+    Raises ClipTooShortError before any flow is computed when the clip has fewer than 2K frames.
+    """
+    config = config or ModesPipelineConfig()
+    assert clip.frame_hw is not None
+    mask = check_mask(mask, clip.frame_hw, what="organ mask")
+    check_clip_length(clip.n_frames, config.modes.k)  # before any flow is computed
+    _check_flow(config.flow)
+    be = get_backend(config.backend)
+    n_dof = 2 * int(mask.sum())
+    stream = iter_displacements(
+        clip, mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask, progress=progress
+    )
+    if config.streaming:
+        acc = StreamingModes(
+            n_frames=clip.n_frames, n_dof=n_dof, fps=clip.fps, config=config.modes, backend=be
+        )
+        ref = None
+        for d in stream:
+            ref = d.frame if ref is None else ref
+            acc.update(d.x)
+        return acc.finish(mask=mask, ref_frame=ref)
+    x = np.empty((clip.n_frames, n_dof), np.float32)
+    ref = None
+    for d in stream:
+        ref = d.frame if ref is None else ref
+        x[d.index] = d.x
+    return modes_from_displacements(
+        x, fps=clip.fps, mask=mask, ref_frame=ref, config=config.modes, backend=be
+    )
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ForceResult:
+    """Contact force per frame, image space (u right, v up), arbitrary units.
+
+    :param t_ns: ndarray, shape (T,), int64: frame capture times (the clip's clock).
+    :param u, v, norm: ndarray, shape (T,) each.
+    :param reliable_fraction: ndarray, shape (T,): share of mask pixels with reliable flow.
+    :param q_pred, g: modal series of methods B and C (for force textures), else None.
+    """
+
+    t_ns: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    norm: np.ndarray
+    method: str
+    roi: Roi
+    fps: float
+    reliable_fraction: np.ndarray
+    source: str = ""
+    q_pred: np.ndarray | None = None
+    g: np.ndarray | None = None
+
+    def write_csv(self, path: str | Path) -> None:
+        """CSV with '#' header lines (method, ROI, axes, units), then t_ns,t_s,u,v,norm,reliable_fraction."""
+        path = Path(path)
+        t0 = int(self.t_ns[0])
+        with open(path, "w", newline="") as f:
+            f.write(
+                f"# surgemod estimate: source={self.source} method={self.method} roi={self.roi.describe()} fps={self.fps:.6g}\n"
+            )
+            f.write(
+                "# image-space force, u right, v up, arbitrary units; out-of-plane force is invisible to 2D flow\n"
+            )
+            w = csv.writer(f)
+            w.writerow(["t_ns", "t_s", "u", "v", "norm", "reliable_fraction"])
+            for i in range(len(self.t_ns)):
+                w.writerow(
+                    [
+                        int(self.t_ns[i]),
+                        f"{(int(self.t_ns[i]) - t0) / 1e9:.9f}",
+                        f"{self.u[i]:.9g}",
+                        f"{self.v[i]:.9g}",
+                        f"{self.norm[i]:.9g}",
+                        f"{self.reliable_fraction[i]:.4f}",
+                    ]
+                )
+
+
+def read_forces_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a forces CSV back: {'t_ns', 't_s', 'u', 'v', 'norm', 'reliable_fraction'} arrays."""
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(line for line in f if not line.startswith("#"))]
+    head, body = rows[0], rows[1:]
+    cols = {name: [r[i] for r in body] for i, name in enumerate(head)}
+    out = {k: np.asarray(v, np.float64) for k, v in cols.items() if k != "t_ns"}
+    out["t_ns"] = np.asarray([int(s) for s in cols["t_ns"]], np.int64)
+    return out
+
+
+def estimate_forces(
+    clip: Clip,
+    modes: ModeBasis,
+    roi: Roi,
+    *,
+    config: EstimateConfig | None = None,
+    tool_mask: ToolMask | None = None,
+    progress: bool = False,
+) -> ForceResult:
+    """Contact force in `roi` for every frame of `clip`.
+
+    Frame 0 of `clip` is the rest reference (no contact): flow and force are relative to it. The
+    camera must not have moved since the modal clip, since the basis lives on that pixel grid.
+    """
+    config = config or EstimateConfig()
+    assert clip.frame_hw is not None
+    if tuple(modes.mask.shape) != tuple(clip.frame_hw):
+        raise MaskSizeError("the modes file's organ mask", modes.mask.shape, clip.frame_hw)  # type: ignore[arg-type]
+    roi_px = roi.pixels_in(modes.mask)
+    if clip.n_frames < 2:
+        raise ClipTooShortError(clip.n_frames, 2, "a rest reference frame and at least one more")
+    _check_flow(config.flow)
+    system = roi_system(modes, roi_px, area_px=roi.area_px)
+    be = get_backend(config.backend)
+    need_q = config.solve.method == "C"
+    x_roi = np.empty((clip.n_frames, len(system.rows)), np.float32)
+    q = np.empty((clip.n_frames, modes.n_modes)) if need_q else None
+    rel = np.empty(clip.n_frames)
+    phi = np.ascontiguousarray(modes.phi, np.float32) if need_q else None
+    buf: list[np.ndarray] = []  # C: project frames in batches (one matrix product per 64 frames)
+
+    def flush(end: int) -> None:
+        if q is not None and phi is not None and buf:
+            q[end - len(buf) : end] = np.stack(buf) @ phi  # Φ orthonormal: least-squares modal coordinates
+            buf.clear()
+
+    stream = iter_displacements(
+        clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask, progress=progress
+    )
+    for d in stream:
+        x_roi[d.index] = d.x[system.rows]
+        rel[d.index] = d.reliable_fraction
+        if need_q:
+            buf.append(d.x)
+            if len(buf) == 64:
+                flush(d.index + 1)
+    flush(clip.n_frames)
+    cf = solve_contact_force(
+        x_roi, system, fps=clip.fps, config=config.solve, q_full=q, backend=be, progress=progress
+    )
+    return ForceResult(
+        t_ns=clip.t_ns.copy(),
+        u=cf.u,
+        v=cf.v,
+        norm=cf.norm,
+        method=cf.method,
+        roi=roi,
+        fps=clip.fps,
+        reliable_fraction=rel,
+        source=clip.source,
+        q_pred=cf.q_pred,
+        g=cf.g,
+    )

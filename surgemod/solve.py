@@ -1,0 +1,281 @@
+"""Contact force from observed displacement and mode shapes (estimator.md §4–5, paper eqs. 4–9).
+
+Modal model (uniform mass, Φ orthonormal): q̈_k + 2ξ_kω_kq̇_k + ω_k²q_k = g_k, g = Φᵀf, x = Φq. S
+selects the 2P rows of the ROI pixels, B = SΦ (2P × K). Methods:
+
+* "A" displacement / compliance (default): λ_t = (BBᵀ)⁺ x*_{S,t}. Lags the force by the tissue
+  response time.
+* "B" one-step constraint with the exact modal exponential: the free modal state is predicted one
+  frame ahead with e^{A_kΔt}, A_k = [[0, 1], [−ω_k², −2ξ_kω_k]], then
+  λ_t = (B diag(d) Bᵀ)⁺ (x*_{S,t} − B q_pred,t), d_k the displacement a unit modal force held for
+  one frame produces (d_k = Δt²/2 · D_k, D_k → 1 for ω_kΔt ≪ 1), and the state is corrected.
+* "disp", "vel", "acc": the paper's displacement / velocity / acceleration variants: B q_pred is
+  replaced by rest, the previous displacement, or the linear extrapolation 2x_{t−1} − x_{t−2}.
+* "C" modal inverse dynamics: q_t = Φᵀx_t over the whole mask, Savitzky–Golay derivatives,
+  g_t = q̈ + 2ξωq̇ + ω²q, f_t = Φg_t.
+
+Every pseudo-inverse goes through the thin SVD of the 2P × K ROI basis, truncated at
+s > rcond·s₀ (SolveConfig.rcond); the 2P × 2P matrix is never formed or pinv'ed (§5). The contact force is the ROI sum
+divided by w·h (paper eq. 9). Image-space axes: u right, v up. Forces are in arbitrary units
+(m·px/s² for B/C with unit mass); out-of-plane force is invisible to 2D flow (weak perspective).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.signal import savgol_filter
+from tqdm import tqdm
+
+from surgemod.backend import Backend, NumpyBackend
+from surgemod.errors import ClipTooShortError, ConfigError
+from surgemod.modes import ModeBasis
+
+__all__ = [
+    "Method",
+    "METHODS",
+    "SolveConfig",
+    "RoiSystem",
+    "ContactForce",
+    "roi_system",
+    "modal_step",
+    "solve_contact_force",
+    "thin_pinv_factors",
+]
+
+Method = Literal["A", "B", "C", "disp", "vel", "acc"]
+METHODS: tuple[str, ...] = ("A", "B", "C", "disp", "vel", "acc")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolveConfig:
+    """Force-solve parameters.
+
+    :param method: one of A (default), B, C, disp, vel, acc (see module doc).
+    :param xi: modal damping ratio ξ for B and C (default 0.1).
+    :param rcond: singular values of the ROI basis at or below rcond·s₀ are dropped. Default 1e-2,
+        not the numerical-rank floor 1e-6: with flow noise, directions under ~1 % of s₀ only amplify
+        noise by 1/s² (on the synthetic lattice this raised the worst norm NCC of 9 cases from 0.82
+        to 0.89 and the u-component NCC markedly); pass 1e-6 for the rank-only cut.
+    :param sg_window: Savitzky–Golay window in frames for C (odd).
+    :param sg_order: Savitzky–Golay polynomial order for C.
+    """
+
+    method: Method = "A"
+    xi: float = 0.1
+    rcond: float = 1e-2
+    sg_window: int = 9
+    sg_order: int = 3
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError("solve.method", self.method, f"one of {', '.join(METHODS)}")
+        if not (0.0 <= self.xi < 1.0):
+            raise ConfigError("solve.xi", self.xi, "a damping ratio in [0, 1)")
+        if not (0.0 < self.rcond < 1.0):
+            raise ConfigError("solve.rcond", self.rcond, "a number in (0, 1)")
+        if self.sg_window < 3 or self.sg_window % 2 == 0:
+            raise ConfigError("solve.sg_window", self.sg_window, "an odd integer >= 3")
+        if not (2 <= self.sg_order < self.sg_window):
+            raise ConfigError("solve.sg_order", self.sg_order, f"an integer in 2..{self.sg_window - 1}")
+
+
+def thin_pinv_factors(b: np.ndarray, rcond: float) -> tuple[np.ndarray, np.ndarray]:
+    """U and 1/s² of the thin SVD of b (2P × K), so (b bᵀ)⁺ y = U diag(1/s²) Uᵀ y (§5)."""
+    u, s, _ = np.linalg.svd(np.asarray(b, np.float64), full_matrices=False)
+    keep = s > rcond * (s[0] if len(s) else 0.0)
+    return u[:, keep], 1.0 / s[keep] ** 2
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RoiSystem:
+    """The ROI rows of the basis, factored once per ROI.
+
+    :param rows: ndarray, shape (2P,), int: rows of x (and Φ) that belong to the ROI (u rows, then v).
+    :param b: ndarray, shape (2P, K), float64: B = SΦ.
+    :param roi_flat_idx: ndarray, shape (P,), int: row-major pixel index of each ROI pixel.
+    :param area_px: w·h of the ROI's bounding box (paper eq. 9 normaliser).
+    """
+
+    rows: np.ndarray
+    b: np.ndarray
+    roi_flat_idx: np.ndarray
+    area_px: float
+    omega: np.ndarray
+
+    @property
+    def n_pixels(self) -> int:
+        """P."""
+        return len(self.roi_flat_idx)
+
+
+def roi_system(modes: ModeBasis, roi_pixels: np.ndarray, *, area_px: float | None = None) -> RoiSystem:
+    """Build the ROI system from a (H, W) bool mask of ROI pixels (must lie inside the organ mask)."""
+    flat = modes.flat_idx
+    roi_flat = np.flatnonzero(roi_pixels.ravel())
+    pos = np.searchsorted(flat, roi_flat)
+    ok = (pos < len(flat)) & (flat[np.minimum(pos, len(flat) - 1)] == roi_flat)
+    pos, roi_flat = pos[ok], roi_flat[ok]
+    rows = np.concatenate([pos, pos + modes.n_pixels])
+    return RoiSystem(
+        rows=rows,
+        b=modes.phi[rows].astype(np.float64),
+        roi_flat_idx=roi_flat,
+        area_px=float(area_px if area_px is not None else len(roi_flat)),
+        omega=modes.omega,
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModalStep:
+    """Exact one-frame propagation of each mode: s_{t+1} = E s_t + Γ g (g held over the frame).
+
+    :param e: ndarray, shape (K, 2, 2): e^{A_kΔt} on the state (q, q̇).
+    :param gamma: ndarray, shape (K, 2): response of (q, q̇) to a unit modal force held for Δt.
+    """
+
+    e: np.ndarray
+    gamma: np.ndarray
+
+
+def modal_step(omega: np.ndarray, xi: float, dt_s: float) -> ModalStep:
+    """Exact discretisation through the augmented matrix exponential of [[A, b], [0, 0]] (stable for any ωΔt)."""
+    k = len(omega)
+    aug = np.zeros((k, 3, 3))
+    aug[:, 0, 1] = 1.0
+    aug[:, 1, 0] = -(omega**2)
+    aug[:, 1, 1] = -2.0 * xi * omega
+    aug[:, 1, 2] = 1.0
+    m = expm(aug * dt_s)
+    return ModalStep(e=m[:, :2, :2], gamma=m[:, :2, 2])
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ContactForce:
+    """Contact force per frame in image space (u right, v up), arbitrary units.
+
+    :param u: ndarray, shape (T,). :param v: ndarray, shape (T,). :param norm: sqrt(u² + v²), (T,).
+    :param q_pred: ndarray, shape (T, K) or None: B's predicted modal state (for force textures).
+    :param g: ndarray, shape (T, K) or None: C's modal forces (for force textures).
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    norm: np.ndarray
+    method: str
+    q_pred: np.ndarray | None = None
+    g: np.ndarray | None = None
+
+
+def _sum_vectors(n_roi: int) -> np.ndarray:
+    """(2P, 2): columns select the u rows and the v rows."""
+    ones = np.zeros((2 * n_roi, 2))
+    ones[:n_roi, 0] = 1.0
+    ones[n_roi:, 1] = 1.0
+    return ones
+
+
+def solve_contact_force(
+    x_roi: np.ndarray,
+    system: RoiSystem,
+    *,
+    fps: float,
+    config: SolveConfig | None = None,
+    q_full: np.ndarray | None = None,
+    backend: Backend | None = None,
+    progress: bool = False,
+) -> ContactForce:
+    """Contact force of every frame.
+
+    :param x_roi: ndarray, shape (T, 2P), px: displacement of the ROI pixels (u rows then v rows),
+        relative to the rest (reference) frame.
+    :param q_full: ndarray, shape (T, K): Φᵀx_t over the whole mask; required for method C.
+    """
+    config = config or SolveConfig()
+    be = backend or NumpyBackend()
+    t = len(x_roi)
+    dt = 1.0 / fps
+    b = system.b
+    ones = _sum_vectors(system.n_pixels)
+    xb = be.asarray(x_roi, "float64")
+
+    chunk = 1024
+
+    def batched(m: np.ndarray) -> np.ndarray:
+        mb = be.asarray(m, "float64")
+        parts = range(0, t, chunk)
+        bar = tqdm(parts, desc=f"solve {config.method}", unit="chunk", disable=not progress)
+        return np.concatenate([be.to_numpy(be.matmul(xb[i : i + chunk], mb)) for i in bar], axis=0)
+
+    q_pred = g = None
+    if config.method == "A":
+        u, inv_s2 = thin_pinv_factors(b, config.rcond)
+        a = u @ (inv_s2[:, None] * (u.T @ ones))  # (BBᵀ)⁺ 1_u, (BBᵀ)⁺ 1_v
+        sums = batched(a)
+    elif config.method in ("B", "disp", "vel", "acc"):
+        step = modal_step(system.omega, config.xi, dt)
+        d = np.maximum(step.gamma[:, 0], 0.0)
+        u, inv_s2 = thin_pinv_factors(b * np.sqrt(d)[None, :], config.rcond)
+        a = u @ (inv_s2[:, None] * (u.T @ ones))  # (B d Bᵀ)⁺ 1_u, (B d Bᵀ)⁺ 1_v: (2P, 2)
+        if config.method == "B":
+            h = (b.T @ u) @ (inv_s2[:, None] * u.T)  # (K, 2P): g = Bᵀλ = H (x − B q_pred)
+            proj = batched(np.concatenate([h.T, a], axis=1))  # (T, K + 2)
+            hx, ax = proj[:, : b.shape[1]], proj[:, b.shape[1] :]
+            hb, ab = h @ b, a.T @ b
+            q_pred, sums = _b_recursion(hx, ax, hb, ab, step, progress=progress)
+        else:
+            xa = batched(a)
+            if config.method == "disp":
+                sums = xa
+            elif config.method == "vel":
+                sums = xa - np.vstack([np.zeros((1, 2)), xa[:-1]])
+            else:
+                prev = np.vstack([np.zeros((1, 2)), xa[:-1]])
+                prev2 = np.vstack([np.zeros((2, 2)), xa[:-2]])
+                sums = xa - 2.0 * prev + prev2
+    else:  # C
+        if q_full is None:
+            raise ConfigError("q_full", None, "the (T, K) modal coordinates Φᵀx for method C")
+        g = modal_forces(q_full, system.omega, fps=fps, config=config)
+        sums = g @ (b.T @ ones)  # Σ_ROI f = 1ᵀ B g
+    uu, vv = sums[:, 0] / system.area_px, sums[:, 1] / system.area_px
+    assert len(uu) == t
+    return ContactForce(u=uu, v=vv, norm=np.hypot(uu, vv), method=config.method, q_pred=q_pred, g=g)
+
+
+def _b_recursion(
+    hx: np.ndarray, ax: np.ndarray, hb: np.ndarray, ab: np.ndarray, step: ModalStep, *, progress: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Method B's frame recursion in modal space (K-dimensional; the pixel work is batched before)."""
+    t, k = hx.shape
+    q = np.zeros(k)
+    qd = np.zeros(k)
+    q_pred_all = np.zeros((t, k))
+    sums = np.zeros((t, 2))
+    e, gam = step.e, step.gamma
+    for i in tqdm(
+        range(1, t), desc="solve B", unit="frame", disable=not progress
+    ):  # frame 0 = rest: no force
+        qp = e[:, 0, 0] * q + e[:, 0, 1] * qd
+        qdp = e[:, 1, 0] * q + e[:, 1, 1] * qd
+        g = hx[i] - hb @ qp
+        sums[i] = ax[i] - ab @ qp
+        q = qp + gam[:, 0] * g
+        qd = qdp + gam[:, 1] * g
+        q_pred_all[i] = qp
+    return q_pred_all, sums
+
+
+def modal_forces(q: np.ndarray, omega: np.ndarray, *, fps: float, config: SolveConfig) -> np.ndarray:
+    """Method C: g_t = q̈ + 2ξωq̇ + ω²q with Savitzky–Golay derivatives, (T, K) -> (T, K)."""
+    t = len(q)
+    win = min(config.sg_window, t if t % 2 else t - 1)
+    if win <= config.sg_order:
+        raise ClipTooShortError(t, config.sg_order + 2, "method C's Savitzky–Golay derivatives")
+    dt = 1.0 / fps
+    qd = savgol_filter(q, win, config.sg_order, deriv=1, delta=dt, axis=0, mode="interp")
+    qdd = savgol_filter(q, win, config.sg_order, deriv=2, delta=dt, axis=0, mode="interp")
+    return qdd + 2.0 * config.xi * omega * qd + omega**2 * q

@@ -2,7 +2,7 @@
 
 Run a simulated session and look at it::
 
-    rig demo                                  # short sim session → demo_out/demo.mcap, prints a summary
+    rig demo                                  # small sim session set → demo_out/, estimates, prints the scores
     rig record --sim --seconds 10 --out s.mcap
     rig inspect s.mcap [--json]
     rig doctor s.mcap [--json]                # quality report with a pass/fail verdict
@@ -24,7 +24,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 #: modules that add a subcommand group through ``add_parser(subparsers)``
-SUBCOMMAND_MODULES: list[str] = ["rig.cli_calibrate", "rig.cli_camera", "rig.cli_arm", "rig.cli_run", "rig.cli_ft"]
+SUBCOMMAND_MODULES: list[str] = ["rig.cli_calibrate", "rig.cli_camera", "rig.cli_arm", "rig.cli_run", "rig.cli_ft", "rig.cli_regulator"]
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -32,12 +32,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from rig.errors import RecorderError, UserError
 
     errors: list[type[BaseException]] = [UserError, DriverError, RecorderError]
-    try:
-        from calibration.errors import CalibrationError
+    from calibration.errors import CalibrationError
+    from surgemod.errors import EstimatorError
 
-        errors.append(CalibrationError)
-    except ImportError:
-        pass
+    errors += [CalibrationError, EstimatorError]
     return tuple(errors)
 
 
@@ -128,12 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    p = sub.add_parser("demo", help="run a short simulated session, record it and summarise it",
-                       description="Run a simulated poking session on the MuJoCo phantom (2 Hz pumping "
-                                   "plus one poke), record it to MCAP and print what was recorded.")
+    p = sub.add_parser("demo", help="record a small simulated session set, estimate the forces, print the scores",
+                       description="End to end on the simulated bench: record natural-motion baselines and a few "
+                                   "pokes on two phantoms (silicone-like, ex-vivo-like) plus a no-contact control, "
+                                   "compute the mode shapes, estimate the contact forces, score them against the "
+                                   "simulated F/T sensor like the paper, and print what was recorded and the score "
+                                   "table. A few minutes on two cores.")
     p.add_argument("--out", default="demo_out", help="output directory (default: %(default)s)")
-    p.add_argument("--seconds", type=float, default=10.0, help="session length in sim seconds")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--seconds", type=float, default=6.0,
+                   help="natural-motion baseline length per environment, sim seconds (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no per-session progress lines")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("record", help="record a session to an MCAP file",

@@ -1,0 +1,70 @@
+"""The real drivers against the protocol-level simulators, all backed by one paced phantom.
+
+A poke through the Elfin driver on loopback TCP must show up as force in the SRI driver on a
+pseudo-terminal, and the regulator's pumping through Modbus TCP must move the chamber — one
+recorded session, no in-process twins in the path.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+from drivers.elfin import ElfinArm, ElfinConfig
+from drivers.pump import Pump
+from drivers.regulator import ModbusRegulator
+from drivers.regulator_config import RegulatorConfig
+from drivers.sri import SriConfig, SriFtSensor
+from drivers.waveform import SquareWave
+from rig.reader import SessionReader
+from rig.recorder import Recorder
+from rig.simbench import ProtocolSimBench
+from sim.phantom import HOME_POSE, SLAB_TOP_M, TOOL_LENGTH_M
+
+CONTACT_Z = (SLAB_TOP_M + TOOL_LENGTH_M) * 1000.0
+
+
+@pytest.mark.slow
+def test_poke_and_pumping_through_real_drivers_and_protocol_simulators(tmp_path):
+    path = tmp_path / "hil.mcap"
+    with ProtocolSimBench() as bench:
+        ft = SriFtSensor(SriConfig(url=bench.ft_url, baud=921600, rate_hz=500))
+        arm = ElfinArm(ElfinConfig(host=bench.arm_host, port=bench.arm_port))
+        regulator = ModbusRegulator(RegulatorConfig(url=bench.regulator_url, profile="festo_pgva",
+                                                    max_pressure_bar=0.3))
+        with Recorder(path) as rec:
+            for device in (ft, arm, regulator):
+                rec.attach(device)
+                device.connect()
+                device.configure()
+            arm.power_up()
+            ft.tare()
+            ft.start()
+            arm.start()
+            regulator.start()
+            pump = Pump(regulator, SquareWave(freq_hz=2.0, amplitude_bar=0.15), duration_s=4.0, realtime=False)
+            pump.start()
+            x, y, _, rx, ry, rz = HOME_POSE
+            time.sleep(0.5)
+            rec.event("phase", "push")
+            arm.move_linear((x, y, CONTACT_Z - 3.0, rx, ry, rz), speed_mm_s=10.0)
+            arm.wait_until_idle(10.0)
+            time.sleep(0.5)
+            rec.event("phase", "release")
+            arm.move_linear(HOME_POSE, speed_mm_s=20.0)
+            arm.wait_until_idle(10.0)
+            report = pump.wait(10.0)
+            for device in (ft, arm, regulator):
+                device.stop()
+                device.close()
+            rec.add_metadata("ft_counters", ft.counters)
+    reader = SessionReader(path)
+    wrench = reader.stream("/ft/wrench")
+    assert wrench.values[:, 2].max() > 4.0  # 3 mm into the slab: several newtons on the sensor
+    assert abs(np.median(wrench.values[:200, 2])) < 0.2  # tared in free air
+    pressure = reader.stream("/regulator/pressure")
+    assert pressure.values[:, 0].max() > 0.1
+    arm_state = reader.stream("/arm/state")
+    assert arm_state.column("z").min() < CONTACT_Z - 2.5  # the welded tool really went down
+    assert report.writes >= 14  # 2 Hz square wave for 4 s: 16 edges
+    assert ft.counters["lost"] == 0

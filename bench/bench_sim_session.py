@@ -41,8 +41,10 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     args = parser.parse_args()
     s = args.seconds
-    rows = [("physics + wrench", physics_only(s, render=False)),
-            ("physics + wrench + 640×480 render @30 fps", physics_only(s, render=True))]
+    rows = [
+        ("physics + wrench", physics_only(s, render=False)),
+        ("physics + wrench + 640×480 render @30 fps", physics_only(s, render=True)),
+    ]
     with tempfile.TemporaryDirectory() as tmp:
         summary = run_poke_session(Path(tmp) / "b.mcap", PokeSessionConfig(seconds=s))
         size = (Path(tmp) / "b.mcap").stat().st_size
@@ -51,8 +53,10 @@ def main() -> None:
     print(f"{'what':<44} {'wall s':>7} {'sim s / wall s':>15}")
     for name, wall in rows:
         print(f"{name:<44} {wall:>7.2f} {s / wall:>15.2f}")
-    print(f"session file: {size / 1e6:.1f} MB, {sum(summary.counts.values())} messages, "
-          f"{sum(summary.dropped.values())} dropped")
+    print(
+        f"session file: {size / 1e6:.1f} MB, {sum(summary.counts.values())} messages, "
+        f"{sum(summary.dropped.values())} dropped"
+    )
 
 
 if __name__ == "__main__":

@@ -27,14 +27,24 @@ from sim.timing import TimingModel  # noqa: E402
 TIMING = {
     "camera": TimingModel(offset_s=12.5, drift_ppm=80.0, latency_s=0.030, jitter_s=0.004, seed=1),
     "ft": TimingModel(offset_s=-3.2, drift_ppm=-100.0, latency_s=0.002, jitter_s=0.001, seed=2),
-    "arm": TimingModel(offset_s=7.0, drift_ppm=100.0, latency_s=0.001, jitter_s=0.002, jitter="halfnormal", seed=3),
-    "regulator": TimingModel(offset_s=1.7, drift_ppm=-60.0, latency_s=0.004, jitter_s=0.003, jitter="uniform",
-                             seed=4),
+    "arm": TimingModel(
+        offset_s=7.0, drift_ppm=100.0, latency_s=0.001, jitter_s=0.002, jitter="halfnormal", seed=3
+    ),
+    "regulator": TimingModel(
+        offset_s=1.7, drift_ppm=-60.0, latency_s=0.004, jitter_s=0.003, jitter="uniform", seed=4
+    ),
 }
-TOPICS = {"camera": "/camera/color", "ft": "/ft/wrench", "arm": "/arm/state", "regulator": "/regulator/pressure"}
+TOPICS = {
+    "camera": "/camera/color",
+    "ft": "/ft/wrench",
+    "arm": "/arm/state",
+    "regulator": "/regulator/pressure",
+}
 
 
-def errors_by_stream(path: Path, truth: dict[str, list[tuple[int, int]]], anchor) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def errors_by_stream(
+    path: Path, truth: dict[str, list[tuple[int, int]]], anchor
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per device: |recovered − true| and |receive time − true| in ns."""
     reader = SessionReader(path)
     out = {}
@@ -68,8 +78,10 @@ def main() -> None:
     for device, (err, naive) in errs.items():
         p99 = np.percentile(err, 99) / 1e3
         worst = max(worst, p99)
-        print(f"{device:<10} {err.size:>6} {np.percentile(err, 50) / 1e3:>8.1f} {p99:>8.1f} {err.max() / 1e3:>8.1f}"
-              f"   {np.percentile(naive, 99) / 1e3:>14.0f}")
+        print(
+            f"{device:<10} {err.size:>6} {np.percentile(err, 50) / 1e3:>8.1f} {p99:>8.1f} {err.max() / 1e3:>8.1f}"
+            f"   {np.percentile(naive, 99) / 1e3:>14.0f}"
+        )
     print(f"worst p99 {worst:.1f} µs (target < 500 µs): {'PASS' if worst < 500 else 'FAIL'}")
 
 

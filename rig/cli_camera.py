@@ -78,6 +78,8 @@ def add_parser(subparsers: Any) -> None:
                    help="raw Image (lossless, default), PNG (lossless, slow) or JPEG (lossy)")  # fmt: skip
     p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality 1-100 (default: %(default)s)")
     p.add_argument("--png-level", type=int, default=1, help="PNG zlib level 0-9 (default: %(default)s)")
+    p.add_argument("--compression", choices=("none", "lz4", "zstd"), default="none",
+                   help="MCAP chunk compression (default: none, so raw 1080p30 keeps up on two cores)")
     p.set_defaults(func=cmd_record)
 
 
@@ -180,8 +182,12 @@ def record_camera(
     queue_size: int = 4096,
     workers: int | None = None,
     drive: Driver = _wait,
+    compression: str = "none",
 ) -> RecordResult:
     """Record ``camera`` for ``seconds`` (or until its file ends) through the session recorder.
+
+    Chunk compression defaults to ``none``: raw frames of a real scene do not compress fast enough
+    for 1080p30 on two cores, and PNG/JPEG frames are already compressed (bench_camera_storage.py).
 
     ``drive(seconds, ended)`` runs on the calling thread while the camera streams (a sim world steps
     there); by default it just waits.
@@ -203,7 +209,7 @@ def record_camera(
     meta = {"camera": {"driver": type(camera).__name__, "storage": storage.format,
                        "jpeg_quality": str(storage.jpeg_quality)}, **(metadata or {})}  # fmt: skip
     pool = ImageEncoderPool(storage, max_pending=max_pending, workers=workers)
-    rec = Recorder(out, metadata=meta, image_encoder=pool, queue_size=queue_size)
+    rec = Recorder(out, metadata=meta, image_encoder=pool, queue_size=queue_size, compression=compression)
     try:
         with rec:
             pool.attach(camera)  # first: submit each frame for encoding as it arrives
@@ -235,7 +241,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise UserError(f"--seconds must be > 0, got {args.seconds}")
     camera, owned, drive = make_camera(args)
     try:
-        res = record_camera(camera, args.out, storage, args.seconds, drive=drive)
+        res = record_camera(camera, args.out, storage, args.seconds, drive=drive, compression=args.compression)
     finally:
         for obj in owned:
             obj.close()

@@ -158,3 +158,17 @@ def test_missing_directory_is_one_line_exit_2(tmp_path):
         timeout=60,
     )
     assert proc.returncode == 2 and proc.stderr == f"error: {tmp_path / 'nowhere'}: no such directory\n"
+
+
+def test_doctor_sidecar_verdict_is_listed(tmp_path):
+    import json
+
+    from rig.catalogue import read_entry
+    from rig.recorder import Recorder
+
+    path = tmp_path / "s.mcap"
+    with Recorder(path, metadata={"protocol": {"name": "force_scale"}}):
+        pass
+    assert read_entry(path).quality is None
+    (tmp_path / "s.mcap.quality.json").write_text(json.dumps({"verdict": "fail", "reasons": ["x"]}))
+    assert read_entry(path).quality == "fail"

@@ -129,7 +129,12 @@ def test_streams_consecutive_frames_matching_the_ledger(sim: SriSimulator, clien
     dec = FrameDecoder(check)
     frames = dec.feed(raw) + dec.flush()
     assert len(frames) > 10
+    # the simulator settles a frame in its ledger just after the write returns: give it a moment
+    deadline = time.monotonic() + 2.0
     ledger = sim.ledger()
+    while not all(f.package in ledger.intact for f in frames) and time.monotonic() < deadline:
+        time.sleep(0.01)
+        ledger = sim.ledger()
     first = min(ledger.intact)
     assert [f.package for f in frames] == list(range(first, first + len(frames)))
     assert all(ledger.intact[f.package] == f for f in frames)

@@ -20,14 +20,8 @@ from typing import Any, Literal, get_args
 import cv2
 import numpy as np
 
-from drivers.base import (
-    Camera,
-    DeviceConnectionError,
-    DeviceEvent,
-    DeviceStatus,
-    DriverError,
-    ImageSample,
-)
+from drivers.base import DeviceConnectionError, DeviceStatus, DriverError, ImageSample
+from drivers.camera_common import ThreadedCamera
 
 Socket = Literal["CAM_A", "CAM_B", "CAM_C", "CAM_D", "AUTO"]
 FrameType = Literal["NV12", "BGR888i", "RGB888i"]
@@ -126,7 +120,7 @@ def build_pipeline(pipeline: Any, config: OakConfig) -> Any:
         ) from None
 
 
-class OakCamera(Camera):
+class OakCamera(ThreadedCamera):
     """An OAK colour camera (or a replayed video) streaming :class:`ImageSample` (RGB).
 
     ``seq`` is the ImgFrame sequence number and ``t_device_ns`` the device clock capture time;
@@ -142,12 +136,7 @@ class OakCamera(Camera):
         self._device: Any = None
         self._pipeline: Any = None
         self._queue: Any = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._last_seq: int | None = None
         self.end_of_stream = threading.Event()
-        self.frames_received = 0
-        self.frames_dropped = 0
         self.device_name = ""
 
     def connect(self) -> None:
@@ -199,20 +188,13 @@ class OakCamera(Camera):
             self._pipeline.start()
         except RuntimeError as exc:
             raise DeviceConnectionError(f"{self}: pipeline did not start ({exc})") from None
-        self._stop.clear()
-        self.end_of_stream.clear()
-        self.status = DeviceStatus.RUNNING
-        self._thread = threading.Thread(target=self._run, name=f"oak:{self.name}", daemon=True)
-        self._thread.start()
+        self._start_capture("oak", self.end_of_stream)
 
     def stop(self) -> None:
         """Stop capturing and the pipeline."""
         if self.status is not DeviceStatus.RUNNING:
             return
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._join_capture()
         self._pipeline.stop()
         self.status = DeviceStatus.CONFIGURED
 
@@ -256,24 +238,9 @@ class OakCamera(Camera):
         """Turn one ``dai.ImgFrame`` into an :class:`ImageSample` (and a drop event on a seq gap)."""
         seq = int(frame.getSequenceNum())
         t_device = td_ns(frame.getTimestampDevice())
-        last, self._last_seq = self._last_seq, seq
-        if last is not None and seq > last + 1:
-            self.frames_dropped += seq - last - 1
-            self._event(
-                "frame_drop",
-                f"{seq - last - 1} frame(s) missing between seq {last} and {seq}",
-                seq=seq,
-                t_device_ns=t_device,
-                t_host_ns=t_host_ns,
-            )
-        elif last is not None and seq <= last:
-            self._event(
-                "counter_reset",
-                f"sequence number went from {last} to {seq}",
-                seq=seq,
-                t_device_ns=t_device,
-                t_host_ns=t_host_ns,
-            )
+        self._count_seq(
+            seq, t_device_ns=t_device, t_host_ns=t_host_ns, gap_label="seq", reset_label="sequence number"
+        )
         bgr = frame.getCvFrame()
         image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 else np.repeat(bgr[..., None], 3, 2)
         meta: dict[str, Any] = {
@@ -286,23 +253,3 @@ class OakCamera(Camera):
             meta["K"] = self.intrinsics
         self.frames_received += 1
         self._emit(ImageSample(t_device_ns=t_device, t_host_ns=t_host_ns, seq=seq, image=image, meta=meta))
-
-    def _event(
-        self,
-        kind: str,
-        detail: str,
-        *,
-        seq: int | None = None,
-        t_device_ns: int | None = None,
-        t_host_ns: int | None = None,
-    ) -> None:
-        now = time.monotonic_ns()
-        self._emit(
-            DeviceEvent(
-                t_device_ns=now if t_device_ns is None else t_device_ns,
-                t_host_ns=now if t_host_ns is None else t_host_ns,
-                seq=(self._last_seq or 0) if seq is None else seq,
-                kind=kind,
-                detail=detail,
-            )
-        )

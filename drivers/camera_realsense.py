@@ -23,14 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import (
-    Camera,
-    DeviceConnectionError,
-    DeviceEvent,
-    DeviceStatus,
-    DriverError,
-    ImageSample,
-)
+from drivers.base import DeviceConnectionError, DeviceStatus, DriverError, ImageSample
+from drivers.camera_common import ThreadedCamera
 
 COLOR_SIZES: tuple[tuple[int, int], ...] = ((1920, 1080), (1280, 720), (960, 540))
 DEPTH_SIZES: tuple[tuple[int, int], ...] = ((1024, 768), (640, 480), (320, 240))
@@ -137,7 +131,7 @@ class HardwareClockUnwrapper:
         return raw + self._offset
 
 
-class RealSenseCamera(Camera):
+class RealSenseCamera(ThreadedCamera):
     """An L515 (or a ``.bag``, or an injected rs device) streaming :class:`ImageSample`.
 
     ``seq`` is the frame counter, ``t_device_ns`` the hardware timestamp (µs × 1000, unwrapped).
@@ -163,14 +157,9 @@ class RealSenseCamera(Camera):
         self._pipe: Any = None
         self._rs_config: Any = None
         self._serial: str | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._unwrap = HardwareClockUnwrapper()
-        self._last_counter: int | None = None
         self._depth_scale_m: float | None = None
         self.device_name = ""
-        self.frames_received = 0
-        self.frames_dropped = 0
         self.global_time_sensors: list[str] = []
         self.end_of_file = threading.Event()
         self.error: BaseException | None = None
@@ -276,20 +265,13 @@ class RealSenseCamera(Camera):
         self._distortion = [float(c) for c in intr.coeffs]
         depth_sensor = device.first_depth_sensor() if _has_depth(rs, profile) else None
         self._depth_scale_m = float(depth_sensor.get_depth_scale()) if depth_sensor is not None else None
-        self._stop.clear()
-        self.end_of_file.clear()
-        self.status = DeviceStatus.RUNNING
-        self._thread = threading.Thread(target=self._run, name=f"realsense:{self.name}", daemon=True)
-        self._thread.start()
+        self._start_capture("realsense", self.end_of_file)
 
     def stop(self) -> None:
         """Stop acquisition and the pipeline (which finishes a ``.bag`` being recorded)."""
         if self.status is not DeviceStatus.RUNNING:
             return
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._join_capture()
         try:
             self._pipe.stop()
         except RuntimeError:
@@ -342,7 +324,13 @@ class RealSenseCamera(Camera):
             counter = int(color.get_frame_number())
         meta: dict[str, Any] = {"frame_counter": counter, "K": self.intrinsics, "D": self._distortion}
         t_device_ns = self._timestamps(rs, color, meta)
-        self._count_drops(counter, t_device_ns, t_host_ns)
+        self._count_seq(
+            counter,
+            t_device_ns=t_device_ns,
+            t_host_ns=t_host_ns,
+            gap_label="counter",
+            reset_label="frame counter",
+        )
         image = np.array(np.asanyarray(color.get_data()), copy=True)  # the SDK recycles frame memory
         if self._depth_scale_m is not None:
             depth = frames.get_depth_frame()
@@ -378,49 +366,6 @@ class RealSenseCamera(Camera):
             return self._unwrap(hw_us) * 1000
         # no metadata (e.g. kernel without the RealSense metadata patch): the SDK time is all there is
         return round(ts_ms * 1e6)
-
-    def _count_drops(self, counter: int, t_device_ns: int, t_host_ns: int) -> None:
-        last, self._last_counter = self._last_counter, counter
-        if last is None:
-            return
-        if counter > last + 1:
-            missing = counter - last - 1
-            self.frames_dropped += missing
-            self._event(
-                "frame_drop",
-                f"{missing} frame(s) missing between counter {last} and {counter}",
-                seq=counter,
-                t_device_ns=t_device_ns,
-                t_host_ns=t_host_ns,
-            )
-        elif counter <= last:
-            self._event(
-                "counter_reset",
-                f"frame counter went from {last} to {counter}",
-                seq=counter,
-                t_device_ns=t_device_ns,
-                t_host_ns=t_host_ns,
-            )
-
-    def _event(
-        self,
-        kind: str,
-        detail: str,
-        *,
-        seq: int | None = None,
-        t_device_ns: int | None = None,
-        t_host_ns: int | None = None,
-    ) -> None:
-        now = time.monotonic_ns()
-        self._emit(
-            DeviceEvent(
-                t_device_ns=now if t_device_ns is None else t_device_ns,
-                t_host_ns=now if t_host_ns is None else t_host_ns,
-                seq=(self._last_counter or 0) if seq is None else seq,
-                kind=kind,
-                detail=detail,
-            )
-        )
 
 
 def _enable_global_time(rs: Any, device: Any) -> list[str]:

@@ -20,14 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.base import (
-    Camera,
-    DeviceConnectionError,
-    DeviceEvent,
-    DeviceStatus,
-    DriverError,
-    ImageSample,
-)
+from drivers.base import DeviceConnectionError, DeviceStatus, DriverError, ImageSample
+from drivers.camera_common import ThreadedCamera
 
 SELECT_TIMEOUT_ENV = "OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT"
 _select_timeout_s: int | None = None  # what OpenCV will use in this process, once fixed
@@ -127,7 +121,7 @@ def _fourcc_str(code: float) -> str:
     return "".join(chr((c >> (8 * i)) & 0xFF) for i in range(4)) if c > 0 else "?"
 
 
-class V4L2Camera(Camera):
+class V4L2Camera(ThreadedCamera):
     """A V4L2 camera (or a video file) streaming :class:`ImageSample` (RGB).
 
     ``t_device_ns`` is ``CAP_PROP_POS_MSEC`` × 1e6; ``seq`` counts frames read (a file's frame
@@ -144,11 +138,7 @@ class V4L2Camera(Camera):
         self.fourcc = self.config.fourcc or "?"
         self.read_timeout_s = self.config.read_timeout_s
         self._cap: cv2.VideoCapture | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self.end_of_file = threading.Event()
-        self.frames_received = 0
-        self.frames_dropped = 0
         self.backend = ""
 
     def __repr__(self) -> str:
@@ -208,20 +198,13 @@ class V4L2Camera(Camera):
     def start(self) -> None:
         """Start the capture thread."""
         self._require(DeviceStatus.CONFIGURED)
-        self._stop.clear()
-        self.end_of_file.clear()
-        self.status = DeviceStatus.RUNNING
-        self._thread = threading.Thread(target=self._run, name=f"v4l2:{self.name}", daemon=True)
-        self._thread.start()
+        self._start_capture("v4l2", self.end_of_file)
 
     def stop(self) -> None:
         """Stop capturing; waits at most one read timeout for the thread."""
         if self.status is not DeviceStatus.RUNNING:
             return
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._join_capture()
         self.status = DeviceStatus.CONFIGURED
 
     def close(self) -> None:
@@ -250,12 +233,12 @@ class V4L2Camera(Camera):
             t_host = time.monotonic_ns()
             if not ok or bgr is None:
                 if is_file:
-                    self._event("end_of_file", self.config.device, seq)
+                    self._event("end_of_file", self.config.device, seq=seq)
                     break
                 failures += 1
-                self._event("read_timeout", f"no frame within {self.read_timeout_s} s", seq)
+                self._event("read_timeout", f"no frame within {self.read_timeout_s} s", seq=seq)
                 if failures >= self.config.max_failures:
-                    self._event("disconnected", f"{failures} reads failed in a row", seq)
+                    self._event("disconnected", f"{failures} reads failed in a row", seq=seq)
                     break
                 continue
             failures = 0
@@ -277,9 +260,9 @@ class V4L2Camera(Camera):
                         "frame_drop",
                         f"~{missing} frame(s) missing: {(t_device - last_t) / 1e6:.1f} ms "
                         f"gap at {1e3 / period_ns:.3g} fps",
-                        seq,
-                        t_device,
-                        t_host,
+                        seq=seq,
+                        t_device_ns=t_device,
+                        t_host_ns=t_host,
                     )
             last_t = t_device
             image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 else np.repeat(bgr[..., None], 3, 2)
@@ -289,17 +272,3 @@ class V4L2Camera(Camera):
             if not is_file:
                 seq += 1
         self.end_of_file.set()
-
-    def _event(
-        self, kind: str, detail: str, seq: int, t_device: int | None = None, t_host: int | None = None
-    ) -> None:
-        now = time.monotonic_ns()
-        self._emit(
-            DeviceEvent(
-                t_device_ns=now if t_device is None else t_device,
-                t_host_ns=now if t_host is None else t_host,
-                seq=seq,
-                kind=kind,
-                detail=detail,
-            )
-        )

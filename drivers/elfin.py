@@ -42,15 +42,13 @@ from drivers.base import (
 )
 from drivers.elfin_codec import (
     AXES,
-    DialectName,
     ElfinProtocolError,
     ElfinTimeoutError,
-    PolledState,
     ReplyFramer,
     Request,
     expect_reply,
-    make_dialect,
 )
+from drivers.elfin_dialects import DialectName, PolledState, make_dialect
 from drivers.limits import MotionLimits
 from drivers.transport import TcpTransport
 

@@ -38,11 +38,10 @@ from drivers.sri_codec import (
     CodecError,
     Command,
     Frame,
-    FrameDecoder,
-    Received,
     UploadFormat,
     max_frame_rate_hz,
 )
+from drivers.sri_decoder import FrameDecoder, Received
 from drivers.transport import Transport, open_transport
 
 __all__ = ["SriAckTimeoutError", "SriCommandError", "SriConfig", "SriFtSensor", "SriReplyError"]

@@ -15,7 +15,7 @@ import threading
 
 from drivers.base import ArmStateSample
 from drivers.elfin import ElfinArm, ElfinConfig
-from drivers.elfin_codec import DialectName
+from drivers.elfin_dialects import DialectName
 from drivers.limits import MotionLimits
 from rig.errors import UserError
 

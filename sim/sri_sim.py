@@ -18,10 +18,8 @@ import math
 import os
 import random
 import select
-import socket
 import threading
 import time
-import tty
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,6 +27,7 @@ from pathlib import Path
 from typing import Self
 
 from drivers.sri_codec import Ack, CheckMode, CodecError, Command, Frame, UploadFormat
+from sim.byte_ports import BytePort, PtyPort, TcpPort
 
 __all__ = ["SriFaults", "SriLedger", "SriSimulator", "scripted_wrench"]
 
@@ -103,114 +102,6 @@ class _Segment:
     written: int = 0
 
 
-class _PtyPort:
-    """The box's end of a pseudo-terminal; the driver opens ``path`` (or the stable symlink)."""
-
-    def __init__(self, link_path: Path | None):
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no CR/LF translation
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self._slave)
-        self._link = link_path
-        if link_path is not None:
-            tmp = link_path.with_name(link_path.name + ".new")
-            tmp.unlink(missing_ok=True)
-            os.symlink(self.path, tmp)
-            os.replace(tmp, link_path)
-
-    def fileno(self) -> int | None:
-        return self.master
-
-    def read(self) -> bytes:
-        try:
-            return os.read(self.master, 4096)
-        except (BlockingIOError, InterruptedError):
-            return b""
-
-    def write(self, data: bytes) -> int:
-        try:
-            return os.write(self.master, data)
-        except (BlockingIOError, InterruptedError):
-            return 0
-
-    @property
-    def connected(self) -> bool:
-        return True
-
-    def close(self) -> None:
-        """Vanish: close both ends (the driver's reads fail) and remove the symlink."""
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        if self._link is not None:
-            self._link.unlink(missing_ok=True)
-
-
-class _TcpPort:
-    """The M8128 Ethernet port: a loopback listener serving one client at a time."""
-
-    def __init__(self, port: int):
-        self._listener = socket.create_server(("127.0.0.1", port), reuse_port=False)
-        self._listener.setblocking(False)
-        self.port = self._listener.getsockname()[1]
-        self.path = f"tcp://127.0.0.1:{self.port}"
-        self._client: socket.socket | None = None
-
-    def fileno(self) -> int | None:
-        return (self._client or self._listener).fileno()
-
-    def _accept(self) -> None:
-        try:
-            client, _ = self._listener.accept()
-        except (BlockingIOError, OSError):
-            return
-        if self._client is not None:
-            self._client.close()  # a new connection replaces the old one
-        client.setblocking(False)
-        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._client = client
-
-    def read(self) -> bytes:
-        self._accept()
-        if self._client is None:
-            return b""
-        try:
-            data = self._client.recv(4096)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except OSError:
-            data = b""
-        if not data:
-            self._client.close()
-            self._client = None
-        return data
-
-    def write(self, data: bytes) -> int:
-        if self._client is None:
-            return len(data)  # nobody listening: the bytes go nowhere (segment counted unsent)
-        try:
-            return self._client.send(data)
-        except (BlockingIOError, InterruptedError):
-            return 0
-        except OSError:
-            self._client.close()
-            self._client = None
-            return 0
-
-    @property
-    def connected(self) -> bool:
-        self._accept()
-        return self._client is not None
-
-    def close(self) -> None:
-        if self._client is not None:
-            self._client.close()
-            self._client = None
-        self._listener.close()
-
-
 class SriSimulator:
     """The M8128 box on the far end of a pseudo-terminal (default) or a loopback TCP port.
 
@@ -267,7 +158,7 @@ class SriSimulator:
         self._damaged: set[int] = set()
         self._unsent: set[int] = set()
         self._lock = threading.Lock()
-        self._port: _PtyPort | _TcpPort | None = None
+        self._port: BytePort | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._out: deque[_Segment] = deque()
@@ -307,12 +198,12 @@ class SriSimulator:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def _open_port(self) -> _PtyPort | _TcpPort:
+    def _open_port(self) -> BytePort:
         if self._tcp:
-            port = _TcpPort(self._tcp_port)
+            port = TcpPort(self._tcp_port)
             self._tcp_port = port.port  # reappear on the same port
             return port
-        return _PtyPort(self._link_path)
+        return PtyPort(self._link_path)
 
     # ------------------------------------------------------------------ fault control
     def set_faults(self, faults: SriFaults) -> None:
@@ -459,7 +350,7 @@ class SriSimulator:
     def _queued_bytes(self) -> int:
         return sum(len(s.data) - s.written for s in self._out)
 
-    def _write_out(self, port: _PtyPort | _TcpPort) -> None:
+    def _write_out(self, port: BytePort) -> None:
         while self._out:
             seg = self._out[0]
             if not port.connected and seg.index is not None:

@@ -8,13 +8,10 @@ from hypothesis import strategies as st
 
 from drivers.elfin_codec import (
     MAX_FRAME_BYTES,
-    CurrentDialect,
-    DialectName,
     ElfinFailError,
     ElfinProtocolError,
     ElfinReplyMismatchError,
     ElfinUnknownCommandError,
-    LegacyDialect,
     MalformedReply,
     Reply,
     ReplyFramer,
@@ -23,10 +20,10 @@ from drivers.elfin_codec import (
     RobotState,
     expect_reply,
     format_token,
-    make_dialect,
     parse_floats,
     split_frame,
 )
+from drivers.elfin_dialects import CurrentDialect, DialectName, LegacyDialect, make_dialect
 
 NAMES = [
     "ReadActPos",

@@ -18,10 +18,10 @@ from drivers.sri_codec import (
     CodecError,
     Command,
     Frame,
-    FrameDecoder,
     UploadFormat,
     max_frame_rate_hz,
 )
+from drivers.sri_decoder import FrameDecoder
 
 VECTOR = bytes.fromhex(
     "AA 55 00 1B D1 EB 41 A3 A4 3E CA D1 B4 3F 36 06 12 BE 6A 6F 83 3B 24 02 56 BB 00 EA 3C 37 8B"

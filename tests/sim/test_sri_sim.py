@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 import serial
 
-from drivers.sri_codec import CheckMode, Frame, FrameDecoder
+from drivers.sri_codec import CheckMode, Frame
+from drivers.sri_decoder import FrameDecoder
 from sim.sri_sim import SriFaults, SriSimulator
 
 CONST = (1.0, -2.0, 3.5, 0.125, -0.25, 0.0625)

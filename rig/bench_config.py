@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import UserError
-from rig.protocol import ProtocolError, TableReader
 from rig.safety import SafetyLimits
+from rig.toml_reader import ProtocolError, TableReader
 
 __all__ = [
     "DRIVER_TYPES",

@@ -41,32 +41,22 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import UserError
+from rig.toml_reader import (
+    FieldError,
+    ProtocolError,
+    TableReader,
+    check_non_negative,
+    check_positive,
+    field_names,
+    parse_enum,
+    read_flat,
+)
 
 __all__ = [
     "Experiment", "FieldError", "ForceControl", "Hold", "Motion", "Protocol", "ProtocolError", "PushMode",
-    "Pumping", "Shear", "TableReader", "Trial", "WaveformKind", "apply_overrides", "load_protocol",
+    "Pumping", "Shear", "Trial", "WaveformKind", "apply_overrides", "load_protocol",
     "parse_protocol", "shipped_protocols",
 ]  # fmt: skip
-
-_MISSING: Any = object()
-
-
-class FieldError(ValueError):
-    """A dataclass field has a bad value; the loader prefixes the file and the table path."""
-
-    def __init__(self, key: str, expected: str, got: Any = _MISSING):
-        self.key, self.expected, self.got = key, expected, got
-        tail = " (missing)" if got is _MISSING else f", got {got!r}"
-        super().__init__(f"{key}: expected {expected}{tail}")
-
-
-class ProtocolError(UserError, ValueError):
-    """A protocol (or bench config) file is invalid: names the file, the key and what was expected."""
-
-    def __init__(self, source: str, key: str, expected: str, got: Any = _MISSING):
-        self.source, self.key, self.expected, self.got = source, key, expected, got
-        tail = " (missing)" if got is _MISSING else f", got {got!r}"
-        super().__init__(f"{source}: {key}: expected {expected}{tail}")
 
 
 class Experiment(StrEnum):
@@ -101,25 +91,6 @@ class Hold(StrEnum):
     FORCE = "force"
 
 
-def _positive(owner: str, **values: float) -> None:
-    for name, value in values.items():
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-            raise FieldError(f"{owner}{name}", "a number > 0", value)
-
-
-def _non_negative(owner: str, **values: float) -> None:
-    for name, value in values.items():
-        if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-            raise FieldError(f"{owner}{name}", "a number >= 0", value)
-
-
-def _enum(owner: str, name: str, kind: type[StrEnum], value: Any) -> Any:
-    try:
-        return kind(value)
-    except ValueError:
-        raise FieldError(f"{owner}{name}", f"one of {[m.value for m in kind]}", value) from None
-
-
 def _plain(obj: Any) -> Any:
     """Dataclasses, enums and tuples as TOML-like plain data; None fields are left out."""
     if isinstance(obj, StrEnum):
@@ -146,9 +117,9 @@ class Pumping:
     offset_bar: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "waveform", _enum("pumping.", "waveform", WaveformKind, self.waveform))
-        _positive("pumping.", freq_hz=self.freq_hz)
-        _non_negative("pumping.", amplitude_bar=self.amplitude_bar, offset_bar=self.offset_bar)
+        object.__setattr__(self, "waveform", parse_enum("pumping.", "waveform", WaveformKind, self.waveform))
+        check_positive("pumping.", freq_hz=self.freq_hz)
+        check_non_negative("pumping.", amplitude_bar=self.amplitude_bar, offset_bar=self.offset_bar)
         if not 0.0 < self.duty < 1.0:
             raise FieldError("pumping.duty", "a fraction in (0, 1)", self.duty)
 
@@ -182,7 +153,7 @@ class Motion:
     hover_mm: float = 5.0
 
     def __post_init__(self) -> None:
-        _positive("motion.", **{f.name: getattr(self, f.name) for f in fields(self)})
+        check_positive("motion.", **{f.name: getattr(self, f.name) for f in fields(self)})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -207,14 +178,14 @@ class ForceControl:
     contact_n: float = 0.2
 
     def __post_init__(self) -> None:
-        _positive(
+        check_positive(
             "force_control.",
             kp_mm_s_per_n=self.kp_mm_s_per_n,
             timeout_s=self.timeout_s,
             max_depth_mm=self.max_depth_mm,
             contact_n=self.contact_n,
         )
-        _non_negative("force_control.", ki_mm_s2_per_n=self.ki_mm_s2_per_n, settle_s=self.settle_s)
+        check_non_negative("force_control.", ki_mm_s2_per_n=self.ki_mm_s2_per_n, settle_s=self.settle_s)
         if not 0.0 < self.tolerance < 1.0:
             raise FieldError("force_control.tolerance", "a fraction in (0, 1)", self.tolerance)
 
@@ -233,7 +204,7 @@ class Shear:
     return_stroke: bool = False
 
     def __post_init__(self) -> None:
-        _positive("shear.", length_mm=self.length_mm, speed_mm_s=self.speed_mm_s)
+        check_positive("shear.", length_mm=self.length_mm, speed_mm_s=self.speed_mm_s)
         if not math.isfinite(self.direction_deg):
             raise FieldError("shear.direction_deg", "a finite angle in degrees", self.direction_deg)
 
@@ -267,11 +238,11 @@ class Trial:
                 {"force_n": self.force_n, "depth_mm": self.depth_mm},
             )
         if self.force_n is not None:
-            _positive("", force_n=self.force_n)
+            check_positive("", force_n=self.force_n)
         if self.depth_mm is not None:
-            _positive("", depth_mm=self.depth_mm)
-        _non_negative("", lock_s=self.lock_s)
-        object.__setattr__(self, "hold", _enum("", "hold", Hold, self.hold))
+            check_positive("", depth_mm=self.depth_mm)
+        check_non_negative("", lock_s=self.lock_s)
+        object.__setattr__(self, "hold", parse_enum("", "hold", Hold, self.hold))
         if self.hold is Hold.FORCE and self.force_n is None:
             raise FieldError(
                 "hold", "'position' for a depth push (hold = 'force' needs force_n)", self.hold.value
@@ -316,8 +287,10 @@ class Protocol:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip() or "/" in self.name:
             raise FieldError("protocol.name", "a non-empty name without '/'", self.name)
-        object.__setattr__(self, "experiment", _enum("protocol.", "experiment", Experiment, self.experiment))
-        _non_negative("protocol.", lead_in_s=self.lead_in_s, rest_s=self.rest_s)
+        object.__setattr__(
+            self, "experiment", parse_enum("protocol.", "experiment", Experiment, self.experiment)
+        )
+        check_non_negative("protocol.", lead_in_s=self.lead_in_s, rest_s=self.rest_s)
         if (
             not isinstance(self.repetitions, int)
             or isinstance(self.repetitions, bool)
@@ -444,108 +417,7 @@ class Protocol:
         return ", ".join(parts)
 
 
-# --------------------------------------------------------------------------- TOML reading
-
-
-class TableReader:
-    """Typed access to one TOML table with errors naming the file and the dotted key.
-
-    :param source: file name for messages; ``prefix``: the table's path (``"trials[2]."``).
-    :param allowed: keys this table may have; any other key is an error listing the allowed ones.
-    """
-
-    def __init__(self, source: str, prefix: str, data: Any, allowed: Sequence[str]):
-        self.source, self.prefix = source, prefix
-        if not isinstance(data, Mapping):
-            raise ProtocolError(source, prefix.rstrip(".") or "<top>", "a table", data)
-        self.data = data
-        unknown = sorted(set(data) - set(allowed))
-        if unknown:
-            raise ProtocolError(
-                source, f"{prefix}{unknown[0]}", f"one of the known keys {sorted(allowed)}", unknown[0]
-            )
-
-    def error(self, key: str, expected: str, got: Any = _MISSING) -> ProtocolError:
-        return ProtocolError(self.source, f"{self.prefix}{key}", expected, got)
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def number(self, key: str, default: Any = _MISSING) -> float:
-        value = self.data.get(key, default)
-        if value is _MISSING:
-            raise self.error(key, "a number")
-        if value is None:
-            return value
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise self.error(key, "a number", value)
-        return float(value)
-
-    def integer(self, key: str, default: Any = _MISSING) -> int:
-        value = self.data.get(key, default)
-        if value is _MISSING or isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, "an integer", value)
-        return value
-
-    def boolean(self, key: str, default: Any = _MISSING) -> bool:
-        value = self.data.get(key, default)
-        if not isinstance(value, bool):
-            raise self.error(key, "true or false", value)
-        return value
-
-    def string(self, key: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None) -> str:
-        value = self.data.get(key, default)
-        if not isinstance(value, str):
-            raise self.error(key, "a string" if choices is None else f"one of {list(choices)}", value)
-        if choices is not None and value not in choices:
-            raise self.error(key, f"one of {list(choices)}", value)
-        return value
-
-    def numbers(self, key: str, n: int, default: Any = _MISSING, *, what: str = "") -> tuple[float, ...]:
-        value = self.data.get(key, default)
-        expected = f"an array of {n} numbers{' ' + what if what else ''}"
-        if (
-            not isinstance(value, list | tuple)
-            or len(value) != n
-            or any(
-                isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) for v in value
-            )
-        ):
-            raise self.error(key, expected, value)
-        return tuple(float(v) for v in value)
-
-    def table(self, key: str, allowed: Sequence[str], *, prefix: str | None = None) -> TableReader:
-        return TableReader(self.source, prefix or f"{self.prefix}{key}.", self.data.get(key, {}), allowed)
-
-    def build(self, cls: type, values: dict[str, Any]) -> Any:
-        """``cls(**values)``, turning its :class:`FieldError` into a :class:`ProtocolError` at this path."""
-        try:
-            return cls(**values)
-        except FieldError as exc:
-            raise ProtocolError(
-                self.source, f"{self.prefix}{exc.key.rsplit('.', 1)[-1]}", exc.expected, exc.got
-            ) from None
-
-
-def _fields(cls: type) -> list[str]:
-    return [f.name for f in fields(cls)]
-
-
-def _read_simple(t: TableReader, cls: type) -> dict[str, Any]:
-    """Read every field of a flat dataclass with the type its default has."""
-    out: dict[str, Any] = {}
-    defaults = {f.name: f.default for f in fields(cls)}
-    for name in t.data:
-        default = defaults[name]
-        if isinstance(default, bool):
-            out[name] = t.boolean(name)
-        elif isinstance(default, StrEnum):
-            out[name] = t.string(name, choices=[m.value for m in type(default)])
-        elif isinstance(default, str):
-            out[name] = t.string(name)
-        else:
-            out[name] = t.number(name)
-    return out
+# --------------------------------------------------------------------------- reading
 
 
 _TRIAL_KEYS = ["point_mm", "force_n", "depth_mm", "lock_s", "hold", "shear"]
@@ -563,10 +435,10 @@ def _read_trial(t: TableReader, defaults: Mapping[str, Any]) -> Trial:
     if t.has("hold"):
         values["hold"] = t.string("hold", choices=[m.value for m in Hold])
     if t.has("shear"):
-        s = t.table("shear", _fields(Shear))
+        s = t.table("shear", field_names(Shear))
         if not s.has("length_mm"):
             raise s.error("length_mm", "the stroke length in mm")
-        values["shear"] = s.build(Shear, _read_simple(s, Shear))
+        values["shear"] = s.build(Shear, read_flat(s, Shear))
     return t.build(Trial, values)
 
 
@@ -591,8 +463,8 @@ def parse_protocol(
         if head.has(key):
             values[key] = reader(key)
     for key, cls in (("pumping", Pumping), ("motion", Motion), ("force_control", ForceControl)):
-        sub = top.table(key, _fields(cls))
-        values[key] = sub.build(cls, _read_simple(sub, cls))
+        sub = top.table(key, field_names(cls))
+        values[key] = sub.build(cls, read_flat(sub, cls))
     defaults = top.table("defaults", _TRIAL_KEYS).data
     raw_trials = data.get("trials", [])
     if not isinstance(raw_trials, list):

@@ -5,6 +5,10 @@ the safety supervisor checking every control period, pumping for the whole sessi
 Abort (Ctrl-C, :meth:`SessionRunner.request_abort`) vents, lifts the tool to the hover height and
 goes home; a safety trip stops everything where it is and stays latched.
 
+The runner owns the devices, the file and the control period; the moves and the force loop are in
+:mod:`rig.session_motion`, pumping in :mod:`rig.session_pump`, the file's metadata in
+:mod:`rig.session_metadata` and the protocol-against-bench check in :mod:`rig.preflight`.
+
 >>> import tempfile
 >>> from rig.protocol import load_protocol
 >>> out = tempfile.mkdtemp()
@@ -18,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import platform
 import signal
 import threading
@@ -28,13 +31,17 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from drivers.base import DeviceTimeoutError, DriverError, NotConnectedError, SafetyError
+from drivers.base import NotConnectedError
 from drivers.clock import MONOTONIC
 from rig.bench_config import BenchConfig, build_devices, load_bench_config
 from rig.errors import UserError
-from rig.protocol import Protocol, ProtocolError, PushMode, Trial, load_protocol
+from rig.preflight import check_protocol_fits
+from rig.protocol import Protocol, load_protocol
 from rig.recorder import Recorder, TimeAnchor
-from rig.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker, SafetyTripError, Trip
+from rig.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker, Trip
+from rig.session_metadata import attach_session_files, session_metadata
+from rig.session_motion import PushResult, SessionMotion
+from rig.session_pump import SessionPump
 
 __all__ = ["PhaseRecord", "Progress", "PushResult", "SessionResult", "SessionRunner", "run_protocol"]
 
@@ -47,25 +54,6 @@ class PhaseRecord:
     trial: int | None
     t_start_s: float
     t_end_s: float
-
-
-@dataclass(frozen=True, kw_only=True)
-class PushResult:
-    """How a push ended.
-
-    :param force_n: mean Fz over the last 0.1 s of the push; ``lock_force_n`` the mean over the lock.
-    :param depth_mm: flange depth below the rest-surface contact height at the end of the push.
-    :param settled: force pushes: within tolerance for ``settle_s``; depth pushes: the depth was reached.
-    """
-
-    trial: int
-    mode: PushMode
-    target: float
-    force_n: float
-    depth_mm: float
-    settled: bool
-    duration_s: float
-    lock_force_n: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -178,18 +166,17 @@ class SessionRunner:
         self.contact_z = geo.contact_flange_z_mm
         self.hover_z = self.contact_z + protocol.motion.hover_mm
         self.home = tuple(geo.home_pose)
-        self._preflight()
+        check_protocol_fits(
+            protocol, self.bench, contact_z=self.contact_z, hover_z=self.hover_z, home=self.home
+        )
         self.world: Any = None
         self.devices: dict[str, Any] = {}
         self.rec: Recorder | None = None
         self._ticker: SafetyTicker | None = None
-        self._pump: Any = None
-        self._pump_on = False
         self._abort_reason: str | None = None
         self._in_abort = False
         self._pause = threading.Event()
         self._phases: list[tuple[str, int | None, int]] = []
-        self._pushes: list[PushResult] = []
         self._phase_name, self._trial = "start", None
         self._fz_log: list[float] = []
         self._timed_faults: list[tuple[int, Any]] = []
@@ -198,7 +185,6 @@ class SessionRunner:
         self._opened = False
         self._holding = False
         self.finishing = False
-        self.servo_skipped = 0
 
     # ------------------------------------------------------------------ setup
     def _free_name(self) -> str:
@@ -207,50 +193,6 @@ class SessionRunner:
             if not (self.out_dir / f"{stem}.mcap").exists():
                 return stem
         raise UserError(f"{self.out_dir}: no free session name left for {self.protocol.name}")
-
-    def _preflight(self) -> None:
-        """Check every target of the protocol against this bench before anything moves."""
-        p, b = self.protocol, self.bench
-
-        def fail(key: str, expected: str, got: Any) -> ProtocolError:
-            return ProtocolError(p.source, key, expected, got)
-
-        if p.pumping.enabled and p.pumping.max_bar > b.limits.max_pressure_bar:
-            raise fail("pumping.amplitude_bar", f"offset + amplitude <= the bench's max_pressure_bar = "
-                       f"{b.limits.max_pressure_bar:g} bar", p.pumping.amplitude_bar)  # fmt: skip
-        for key in ("approach_speed_mm_s", "push_speed_mm_s", "release_speed_mm_s", "retract_speed_mm_s"):
-            if getattr(p.motion, key) > b.max_speed_mm_s:
-                raise fail(f"motion.{key}", f"at most the bench's max_speed_mm_s = {b.max_speed_mm_s:g}",
-                           getattr(p.motion, key))  # fmt: skip
-        if p.motion.acc_mm_s2 > b.max_acc_mm_s2:
-            raise fail(
-                "motion.acc_mm_s2",
-                f"at most the bench's max_acc_mm_s2 = {b.max_acc_mm_s2:g}",
-                p.motion.acc_mm_s2,
-            )
-        x0, x1, y0, y1 = b.geometry.contact_region_mm
-        limits = b.motion_limits()
-        for i, t in enumerate(p.trials):
-            if t.force_n is not None and t.force_n >= 0.8 * b.limits.max_force_n:
-                raise fail(f"trials[{i}].force_n", f"below 80 % of the bench's max_force_n = "
-                           f"{b.limits.max_force_n:g} N", t.force_n)  # fmt: skip
-            points = [("point_mm", t.point_mm)] + (
-                [("shear", t.shear.end_point(t.point_mm))] if t.shear else []
-            )
-            deepest = self.contact_z - (
-                t.depth_mm if t.depth_mm is not None else p.force_control.max_depth_mm
-            )
-            for key, (x, y) in points:
-                if not (x0 <= x <= x1 and y0 <= y <= y1):
-                    raise fail(f"trials[{i}].{key}", f"a contact point inside the bench's contact region "
-                               f"x [{x0:g}, {x1:g}], y [{y0:g}, {y1:g}] mm", [round(x, 3), round(y, 3)])  # fmt: skip
-                for z in (self.hover_z, deepest):
-                    try:
-                        limits.check_pose((x, y, z, *self.home[3:]), what="pose")
-                    except SafetyError as exc:
-                        raise fail(
-                            f"trials[{i}].{key}", f"poses inside the bench workspace ({exc})", [x, y]
-                        ) from None
 
     def open(self) -> SessionRunner:
         """Build and start the devices, the supervisor and the recorder."""
@@ -280,10 +222,39 @@ class SessionRunner:
         )
         self.arm = GuardedArm(raw_arm, self.supervisor)
         self.regulator = GuardedRegulator(raw_reg, self.supervisor)
+        self.pump = SessionPump(
+            self.protocol.pumping, self.regulator, self.clock, stepped=self.sim, event=self._event
+        )
+        self.motion = SessionMotion(
+            self.protocol,
+            b,
+            arm=self.arm,
+            supervisor=self.supervisor,
+            clock=self.clock,
+            period_s=self.period_s,
+            contact_z=self.contact_z,
+            hover_z=self.hover_z,
+            home=self.home,
+            tick=self._tick,
+            phase=self._phase,
+            event=self._event,
+            fz_log=self._fz_log,
+        )
         anchor = TimeAnchor(monotonic_ns=0, utc_ns=time.time_ns()) if self.sim else TimeAnchor.now()
-        self.rec = Recorder(self.path, metadata=self._metadata(), anchor=anchor, block_when_full=self.sim)
+        self.backend = "sim" if self.sim else ("mixed" if b.any_sim else "real")
+        metadata = session_metadata(
+            self.protocol,
+            b,
+            backend=self.backend,
+            seed=self.seed,
+            phantom_config=self.phantom_config,
+            tags=self.tags,
+            faults=self.faults,
+            versions=_versions(),
+        )
+        self.rec = Recorder(self.path, metadata=metadata, anchor=anchor, block_when_full=self.sim)
         self.rec.open()
-        self._attach_files()
+        attach_session_files(self.rec, self.protocol, b)
         for dev in self.devices.values():
             self.rec.attach(dev)
         for role in ("ft", "arm", "regulator"):
@@ -311,52 +282,7 @@ class SessionRunner:
         else:
             self._ticker = SafetyTicker(self.supervisor, self.period_s, self.clock)
             self._ticker.start()
-        self.supervisor.stoppers.append(self._stop_pump)
-
-    def _attach_files(self) -> None:
-        """The protocol and bench files and the calibration bundle travel with the session."""
-        assert self.rec is not None
-        for name, text in (
-            ("protocol.toml", self.protocol.source_text),
-            ("bench.toml", self.bench.source_text),
-        ):
-            if text:
-                self.rec.add_attachment(name, text.encode("utf-8"), "application/toml")
-        bundle = self.bench.calibration
-        if bundle is not None:
-            files = [bundle] if bundle.is_file() else sorted(f for f in bundle.iterdir() if f.is_file())
-            for f in files:
-                self.rec.add_attachment(f"calibration/{f.name}", f.read_bytes())
-
-    def _metadata(self) -> dict[str, dict[str, Any]]:
-        p = self.protocol
-        backend = "sim" if self.sim else ("mixed" if self.bench.any_sim else "real")
-        params: dict[str, Any] = {"protocol": p.name, "seed": self.seed, "backend": backend, **p.parameters()}
-        if self.phantom_config is not None:
-            params.update({f"phantom.{k}": v for k, v in asdict(self.phantom_config).items() if k != "extra"})
-        params.update({f"tag.{k}": v for k, v in self.tags.items()})
-        if self.faults:
-            params["faults"] = [f"{f.kind.value}@{f.phase or f.at_s}" for f in self.faults]
-        self.backend = backend
-        return {
-            "protocol": {
-                "name": p.name,
-                "experiment": p.experiment.value,
-                "summary": p.summary(),
-                "source": p.source,
-                "mapping": json.dumps(p.to_mapping(), sort_keys=True),
-                "toml": p.source_text or "",
-            },
-            "parameters": params,
-            "session": {
-                "backend": backend,
-                "seed": self.seed,
-                "bench": json.dumps(self.bench.to_mapping(), default=str),
-                "control_rate_hz": self.bench.control_rate_hz,
-                "tags": json.dumps(self.tags, default=str),
-            },
-            "versions": _versions(),
-        }
+        self.supervisor.stoppers.append(self.pump.stop)
 
     # ------------------------------------------------------------------ control API (thread-safe)
     def request_abort(self, reason: str = "operator abort") -> None:
@@ -378,6 +304,12 @@ class SessionRunner:
     def paused(self) -> bool:
         return self._pause.is_set()
 
+    @property
+    def servo_skipped(self) -> int:
+        """Set-points a non-streaming arm refused (skipped; the next period sends the accumulated one)."""
+        motion: SessionMotion | None = getattr(self, "motion", None)  # built with the devices in open()
+        return motion.servo_skipped if motion is not None else 0
+
     # ------------------------------------------------------------------ loop primitives
     def _now_s(self, now_ns: int | None = None) -> float:
         return ((self.clock.now_ns() if now_ns is None else now_ns) - self.t0_ns) / 1e9
@@ -393,7 +325,7 @@ class SessionRunner:
         if self._timed_faults:
             self._apply_due_faults(now)
             now = self.clock.now_ns()
-        self._update_pump(now)
+        self.pump.update(now)
         wrench = self.supervisor.wrench()
         self._fz_log.append(wrench.force_n[2] if wrench is not None else 0.0)
         self._report(now)
@@ -403,14 +335,6 @@ class SessionRunner:
             if self._abort_reason is not None and not self._in_abort:
                 raise _Aborted
         return now
-
-    def _fz(self) -> float:
-        w = self.supervisor.wrench()
-        return w.force_n[2] if w is not None else 0.0
-
-    def _pose(self) -> tuple[float, ...]:
-        s = self.supervisor.arm_state()
-        return tuple(s.pose) if s is not None else self.home
 
     def _phase(self, name: str, trial: int | None = None) -> None:
         if self._pause.is_set() and not self._in_abort:
@@ -455,14 +379,14 @@ class SessionRunner:
                 n_trials=self.protocol.n_trials,
                 t_s=self._now_s(now),
                 total_s=self.protocol.estimated_duration_s(),
-                fz_n=self._fz(),
+                fz_n=self.motion.fz(),
                 pressure_bar=p.pressure_bar if p is not None else 0.0,
                 paused=self.paused,
                 holding=self._holding,
             )
         )
 
-    # ------------------------------------------------------------------ faults and pumping
+    # ------------------------------------------------------------------ faults
     def _apply_due_faults(self, now: int) -> None:
         due = [f for t, f in self._timed_faults if now >= t]
         if not due:
@@ -483,242 +407,26 @@ class SessionRunner:
                 detail = inject(fault, ft=d["ft"], arm=d["arm"], regulator=d["regulator"])
                 self._event("fault_injected", f"{fault.kind.value}: {detail}", source="sim")
 
-    def _start_pump(self) -> None:
-        pumping = self.protocol.pumping
-        if not pumping.enabled:
-            return
-        waveform = pumping.make_waveform()
-        if self.sim:
-            self._pump_wave, self._pump_t0_ns, self._pump_next_s = waveform, self.clock.now_ns(), 0.0
-        else:
-            from drivers.pump import Pump
-
-            self._pump = Pump(self.regulator, waveform, self.clock)
-            self._pump.start()
-        self._pump_on = True
-        self._event(
-            "pump", f"start {pumping.waveform.value} {pumping.freq_hz:g} Hz {pumping.amplitude_bar:g} bar"
-        )
-
-    def _update_pump(self, now: int) -> None:
-        if not self._pump_on or self._pump is not None:
-            return
-        t_s = (now - self._pump_t0_ns) / 1e9
-        changes = self._pump_wave.changes(self._pump_next_s, t_s + 1e-9)
-        self._pump_next_s = t_s + 1e-9
-        if changes:
-            try:
-                self.regulator.set_pressure(changes[-1].pressure_bar)
-            except SafetyError:
-                self._pump_on = False
-
-    def _stop_pump(self) -> None:
-        if self._pump_on:
-            self._pump_on = False
-            if self._pump is not None:
-                self._pump.stop()
-                self._pump = None
-
-    # ------------------------------------------------------------------ motion
-    def _wait_for(
-        self, target: tuple[float, ...], timeout_s: float, what: str, *, raising: bool = True
-    ) -> None:
-        t_end = self.clock.now_ns() + round(timeout_s * 1e9)
-        while True:
-            now = self._tick(raising=raising)
-            s = self.supervisor.arm_state()
-            if s is not None and not s.moving and math.dist(s.pose[:3], target[:3]) < 0.5:
-                return
-            if now > t_end:
-                raise DeviceTimeoutError(
-                    f"{self.arm}: {what} did not reach {tuple(round(v, 1) for v in target)} "
-                    f"within {timeout_s:.1f} s"
-                )
-
-    def _move(self, target: tuple[float, ...], speed: float, what: str, *, raising: bool = True) -> None:
-        """A straight move at ``speed``, supervised every control period until the arm is there."""
-        start = self._pose()
-        acc = self.protocol.motion.acc_mm_s2
-        self.arm.move_linear(target, speed_mm_s=speed, acc_mm_s2=acc)
-        self._cmd = tuple(target)
-        duration = math.dist(start[:3], target[:3]) / speed + speed / acc
-        self._wait_for(target, 1.5 * duration + 1.0, what, raising=raising)
-
-    def _servo(self, pose: tuple[float, ...]) -> None:
-        """Send one control set-point: streamed when the arm can, else a short move once the last one is done.
-
-        Without ``servo_pose`` (a controller that refuses moves while moving, like the Elfin's
-        WayPoint), a period whose arm state still shows motion sends nothing, and a refused step is
-        skipped: the loop simply sends the accumulated set-point a period later.
-        """
-        if self.arm.can_servo:
-            self.arm.servo_pose(pose, period_s=self.period_s)
-            self._cmd = tuple(pose)
-            return
-        state = self.supervisor.arm_state()
-        if state is not None and state.moving:
-            return
-        step = math.dist(self._cmd[:3], pose[:3]) / self.period_s
-        try:
-            self.arm.move_linear(pose, speed_mm_s=min(self.bench.max_speed_mm_s, max(0.5, 1.5 * step)),
-                                 acc_mm_s2=self.bench.max_acc_mm_s2)  # fmt: skip
-        except SafetyTripError:
-            raise
-        except DriverError:
-            self.servo_skipped += 1
-            return
-        self._cmd = tuple(pose)
-
-    def _hold(self, seconds: float) -> None:
-        t_end = self.clock.now_ns() + round(seconds * 1e9)
-        while self.clock.now_ns() + self._period_ns // 2 < t_end:
-            self._tick()
-
-    def _force_loop(
-        self,
-        target_n: float,
-        *,
-        duration_s: float | None = None,
-        path: Callable[[float], tuple[float, float]] | None = None,
-    ) -> bool:
-        """PI admittance on Fz at the control rate; until settled (``duration_s`` None) or for ``duration_s``.
-
-        Returns whether the force settled within tolerance (always True for timed runs).
-        """
-        fc, v_max = self.protocol.force_control, self.protocol.motion.push_speed_mm_s
-        x, y, z, *rot = self._cmd
-        floor = self.contact_z - fc.max_depth_mm
-        integral, settled_since, t0 = 0.0, None, self.clock.now_ns()
-        while True:
-            now = self._tick()
-            t = (now - t0) / 1e9
-            fz = self._fz()
-            error = target_n - fz
-            u = fc.kp_mm_s_per_n * error + fc.ki_mm_s2_per_n * integral
-            if fz > fc.contact_n and abs(u) < v_max:
-                integral += error * self.period_s
-            v = max(-v_max, min(v_max, u))
-            z = min(self.hover_z, max(floor, z - v * self.period_s))
-            if path is not None:
-                x, y = path(t + self.period_s)
-            self._servo((x, y, z, *rot))
-            if duration_s is not None:
-                if t + self.period_s / 2 >= duration_s:
-                    return True
-                continue
-            if abs(error) <= fc.tolerance * target_n:
-                settled_since = now if settled_since is None else settled_since
-                if (now - settled_since) / 1e9 >= fc.settle_s:
-                    return True
-            else:
-                settled_since = None
-            if t >= fc.timeout_s:
-                self._event("push_timeout", f"Fz {fz:.2f} N, target {target_n:g} N after {t:.1f} s")
-                return False
-
     # ------------------------------------------------------------------ the session
-    def _run_trial(self, index: int, trial: Trial) -> None:
-        p, m = self.protocol, self.protocol.motion
-        x, y = trial.point_mm
-        rot = self.home[3:]
-        self._event(
-            "trial", json.dumps({"index": index, "mode": trial.push_mode.value, **trial.to_mapping()})
-        )
-        self._phase("approach", index)
-        self._move((x, y, self.hover_z, *rot), m.approach_speed_mm_s, "approach")
-        self._phase("push", index)
-        t_push = self.clock.now_ns()
-        if trial.push_mode is PushMode.FORCE:
-            settled = self._force_loop(float(trial.force_n))
-        else:
-            target = (x, y, self.contact_z - float(trial.depth_mm), *rot)
-            self._move(target, m.push_speed_mm_s, "push")
-            settled = True
-        n_tail = max(1, round(0.1 / self.period_s))
-        push_force = sum(self._fz_log[-n_tail:]) / len(self._fz_log[-n_tail:])
-        push_s = (self.clock.now_ns() - t_push) / 1e9
-        depth = self.contact_z - self._pose()[2]
-        self._phase("lock", index)
-        n0 = len(self._fz_log)
-        if trial.hold.value == "force":
-            self._force_loop(float(trial.force_n), duration_s=trial.lock_s)
-        else:
-            self._hold(trial.lock_s)
-        lock_fz = self._fz_log[n0:]
-        self._pushes.append(
-            PushResult(
-                trial=index,
-                mode=trial.push_mode,
-                target=trial.target,
-                force_n=push_force,
-                depth_mm=depth,
-                settled=settled,
-                duration_s=push_s,
-                lock_force_n=sum(lock_fz) / len(lock_fz) if lock_fz else None,
-            )
-        )
-        self._event("push_result", json.dumps(asdict(self._pushes[-1]) | {"mode": trial.push_mode.value}))
-        if trial.shear is not None:
-            self._phase("shear", index)
-            strokes = [(trial.point_mm, trial.shear.end_point(trial.point_mm))]
-            if trial.shear.return_stroke:
-                strokes.append((strokes[0][1], strokes[0][0]))
-            for a, b in strokes:
-                self._stroke(trial, a, b)
-        self._phase("release", index)
-        cx, cy = self._cmd[:2]
-        self._move((cx, cy, self.hover_z, *rot), m.release_speed_mm_s, "release")
-        self._phase("retract", index)
-        self._move(self.home, m.retract_speed_mm_s, "retract")
-        self._phase("rest", index)
-        self._hold(p.rest_s)
-
-    def _stroke(self, trial: Trial, a: tuple[float, float], b: tuple[float, float]) -> None:
-        from sim.trajectory import TrapezoidalMove
-
-        s = trial.shear
-        assert s is not None
-        if trial.push_mode is PushMode.DEPTH:
-            self._move((b[0], b[1], self._cmd[2], *self._cmd[3:]), s.speed_mm_s, "shear stroke")
-            return
-        move = TrapezoidalMove(
-            start=(*a, 0, 0, 0, 0),
-            end=(*b, 0, 0, 0, 0),
-            speed=s.speed_mm_s,
-            acc=self.protocol.motion.acc_mm_s2,
-            t0_s=0.0,
-        )
-        self._force_loop(float(trial.force_n), duration_s=move.duration_s, path=lambda t: move.pose_at(t)[:2])
-
     def _execute(self) -> None:
-        p = self.protocol
-        if math.dist(self._pose()[:3], self.home[:3]) > 1.0:
-            self._phase("retract")
-            self._move(self.home, p.motion.retract_speed_mm_s, "move home")
-        self._cmd = self.home
+        p, motion = self.protocol, self.motion
+        motion.go_home()
         self.devices["ft"].tare()
-        self._start_pump()
+        self.pump.start()
         self._phase("rest")
-        self._hold(p.lead_in_s)
+        motion.hold(p.lead_in_s)
         for index, _rep, trial in p.iter_trials():
-            self._run_trial(index, trial)
+            motion.run_trial(index, trial)
 
     def _abort_retract(self) -> None:
         self._in_abort = True
         self._event("abort", self._abort_reason or "interrupted")
         self.arm.stop_motion()
-        self._stop_pump()
+        self.pump.stop()
         self.regulator.vent()
         if self.supervisor.tripped is not None:
             return
-        x, y, z, *_ = self._pose()
-        self._cmd = self._pose()
-        m = self.protocol.motion
-        if z < self.hover_z - 0.5:
-            self._phase("release", self._trial)
-            self._move((x, y, self.hover_z, *self.home[3:]), m.release_speed_mm_s, "abort release")
-        self._phase("retract", self._trial)
-        self._move(self.home, m.retract_speed_mm_s, "abort retract")
+        self.motion.retract_after_abort(self._trial)
 
     def run(self) -> SessionResult:
         """Execute the protocol; returns once the session is over (the devices stay open until close())."""
@@ -750,13 +458,13 @@ class SessionRunner:
 
     def _emergency(self, detail: str) -> None:
         self._event("error" if not detail.startswith("second") else "abort", detail)
-        for action in (self.arm.stop_motion, self._stop_pump, self.regulator.vent):
+        for action in (self.arm.stop_motion, self.pump.stop, self.regulator.vent):
             with contextlib.suppress(Exception):
                 action()
 
     def _finish(self, status: str, wall_s: float) -> SessionResult:
         self.finishing = True
-        self._stop_pump()
+        self.pump.stop()
         with contextlib.suppress(Exception):
             self.regulator.vent()
         t_vent = self.clock.now_ns()
@@ -779,10 +487,11 @@ class SessionRunner:
             for i, (n, tr, t) in enumerate(self._phases)
         )
         assert self.rec is not None
+        pushes = tuple(self.motion.pushes)
         self.rec.add_metadata("session_result", {
             "status": status, "trip": str(trip) if trip else "", "session_s": (end - self.t0_ns) / 1e9,
             "phases": json.dumps([asdict(ph) for ph in phases]),
-            "pushes": json.dumps([asdict(pu) | {"mode": pu.mode.value} for pu in self._pushes]),
+            "pushes": json.dumps([asdict(pu) | {"mode": pu.mode.value} for pu in pushes]),
         })  # fmt: skip
         self.result = SessionResult(
             path=self.path,
@@ -790,7 +499,7 @@ class SessionRunner:
             status=status,
             trip=trip,
             phases=phases,
-            pushes=tuple(self._pushes),
+            pushes=pushes,
             backend=self.backend,
             seed=self.seed,
             session_s=(end - self.t0_ns) / 1e9,

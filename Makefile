@@ -30,9 +30,11 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-## bench: the benchmarks in bench/ (not part of CI)
+## bench: the benchmarks in bench/ (not part of CI); the paper-size dataset one (20–30 min) runs alone:
+##        $(PY) bench/bench_paper_dataset.py --out DIR
 bench: $(STAMP)
-	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	for b in bench/bench_*.py; do case $$b in *paper_dataset*) continue;; esac; \
+	  echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache .ruff_cache

@@ -24,7 +24,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 #: modules that add a subcommand group through ``add_parser(subparsers)``
-SUBCOMMAND_MODULES: list[str] = ["rig.cli_calibrate", "rig.cli_camera", "rig.cli_arm", "rig.cli_run", "rig.cli_ft", "rig.cli_regulator"]
+SUBCOMMAND_MODULES: list[str] = ["rig.cli_calibrate", "rig.cli_camera", "rig.cli_arm", "rig.cli_run", "rig.cli_ft", "rig.cli_regulator", "rig.cli_dataset"]
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -40,7 +40,7 @@ class Subcommand:
 
 SUBCOMMANDS: dict[str, Subcommand] = {}
 #: Modules imported by `build_parser` that call `register` (add "surgemod.evaluate" here).
-EXTRA_SUBCOMMAND_MODULES: tuple[str, ...] = ()
+EXTRA_SUBCOMMAND_MODULES: tuple[str, ...] = ("surgemod.evaluate",)
 
 
 def register(cmd: Subcommand) -> Subcommand:
@@ -391,4 +391,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run the registry of the importable module, not this __main__ copy, so that subcommands
+    # registered from other modules (surgemod.evaluate) are found under `python -m surgemod.cli`
+    from surgemod.cli import main as _main
+
+    sys.exit(_main())

@@ -6,8 +6,8 @@ and pumping, plus no-contact controls), evaluates it with `surgemod evaluate`'s 
 A, K = 20, ±1 s lag window), and prints our CC on the norm, u and v beside the paper's
 0.832 / 0.63 / 0.496 (Complete column), the per-environment figures, and the timings.
 
-Run:  .venv/bin/python bench/bench_paper_dataset.py --out /tmp/paper_ds     (≈ 25–35 min on 2 cores)
-      .venv/bin/python bench/bench_paper_dataset.py --out /tmp/paper_ds --reuse   (score an existing dataset)
+Run:  .venv/bin/python bench/bench_paper_dataset.py --out paper_ds     (≈ 25–35 min on 2 cores)
+      .venv/bin/python bench/bench_paper_dataset.py --out paper_ds --reuse   (score an existing dataset)
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
-        "--out", type=Path, default=Path("/tmp/surgebench_paper_dataset"), help="dataset directory"
+        "--out", type=Path, default=Path("paper_dataset"), help="dataset directory"
     )
     p.add_argument("--seed", type=int, default=0, help="dataset seed")
     p.add_argument("--reuse", action="store_true", help="score the dataset already in --out (no recording)")

@@ -333,16 +333,10 @@ class SafetyTicker:
             self._thread = None
 
 
-class GuardedArm(Arm):
-    """The arm as the session sees it: every motion command first asks the supervisor.
+class _Guarded:
+    """Delegation shared by the guarded devices: everything not guarded goes to the wrapped device."""
 
-    ``stop_motion`` is never refused. ``servo_pose`` (streamed set-points) is offered when the
-    wrapped arm has it.
-    """
-
-    def __init__(self, inner: Arm, supervisor: SafetySupervisor):
-        super().__init__(inner.name)
-        self.inner, self.supervisor = inner, supervisor
+    inner: Any
 
     def __getattr__(self, name: str) -> Any:
         if name == "inner":
@@ -360,6 +354,19 @@ class GuardedArm(Arm):
 
     def close(self) -> None:
         self.inner.close()
+
+
+class GuardedArm(_Guarded, Arm):
+    """The arm as the session sees it: every motion command first asks the supervisor.
+
+    ``stop_motion`` is never refused. ``servo_pose`` (streamed set-points) is offered when the
+    wrapped arm has it.
+    """
+
+    def __init__(self, inner: Arm, supervisor: SafetySupervisor):
+        super().__init__(inner.name)
+        self.inner, self.supervisor = inner, supervisor
+
 
     @property
     def can_servo(self) -> bool:
@@ -384,29 +391,13 @@ class GuardedArm(Arm):
         return self.inner.read_state()
 
 
-class GuardedRegulator(PressureRegulator):
+class GuardedRegulator(_Guarded, PressureRegulator):
     """The regulator as the session sees it: setpoints above 0 are refused while tripped; venting never is."""
 
     def __init__(self, inner: PressureRegulator, supervisor: SafetySupervisor):
         super().__init__(inner.name)
         self.inner, self.supervisor = inner, supervisor
 
-    def __getattr__(self, name: str) -> Any:
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
-
-    def subscribe(self, callback: Any) -> None:
-        self.inner.subscribe(callback)
-
-    def unsubscribe(self, callback: Any) -> None:
-        self.inner.unsubscribe(callback)
-
-    def connect(self) -> None:
-        self.inner.connect()
-
-    def close(self) -> None:
-        self.inner.close()
 
     def set_pressure(self, pressure_bar: float) -> None:
         if pressure_bar > 0:

@@ -4,7 +4,7 @@ A sim twin (:class:`sim.camera_replay.FrameReplayCamera`) emits pre-rendered 108
 (``--content phantom``, default; mostly black background, so it compresses well) or full-frame
 seeded speckle with sensor noise (``--content speckle``, a worst case close to a real camera) in
 real time at 30 fps for ``--seconds`` per option. Each option is recorded through
-``rig.recorder.Recorder`` with the :class:`rig.image_codec.ImageEncoderPool` (if the recorder is not
+``rig.record.recorder.Recorder`` with the :class:`rig.record.image_codec.ImageEncoderPool` (if the recorder is not
 importable the script says so and uses only the direct writer). A reference row writes raw frames
 with ``mcap_ros2`` directly and no chunk compression. Printed side by side, in one run: frames
 dropped, recorder MB/s, sustained frames/s, and the ratio to the raw sequential disk write speed
@@ -90,7 +90,7 @@ def record_direct(camera: FrameReplayCamera, path: Path, seconds: float) -> dict
     from mcap.writer import CompressionType
     from mcap_ros2.writer import Writer
 
-    from rig.messages import image_msg, msgdef
+    from rig.record.messages import image_msg, msgdef
 
     q: queue.Queue[ImageSample | None] = queue.Queue(maxsize=30)
     stats = {"received": 0, "written": 0, "dropped": 0}
@@ -140,12 +140,12 @@ def main() -> None:
     args = parser.parse_args()
 
     try:
-        from rig.cli_camera import record_camera
-        from rig.image_codec import ImageStorage
+        from rig.cli.camera import record_camera
+        from rig.record.image_codec import ImageStorage
 
         have_recorder = True
     except ImportError as exc:
-        print(f"note: rig.recorder.Recorder not importable ({exc}); only the direct mcap_ros2 writer runs")
+        print(f"note: rig.record.recorder.Recorder not importable ({exc}); only the direct mcap_ros2 writer runs")
         have_recorder = False
 
     frames = render_frames(args.content, 30)

@@ -32,9 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--method", default="A", help="force estimator (A, B, C, disp, vel, acc)")
     a = p.parse_args(argv)
 
-    from rig.dataset import DatasetConfig, generate_dataset
-    from surgemod.evaluate import EvaluateConfig, evaluate_dataset
-    from surgemod.report import PAPER_CC
+    from rig.dataset.generate import DatasetConfig, generate_dataset
+    from surgemod.evaluation.evaluate import EvaluateConfig, evaluate_dataset
+    from surgemod.evaluation.report import PAPER_CC
 
     t_gen = 0.0
     manifest = a.out / "manifest.json"

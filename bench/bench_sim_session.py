@@ -16,7 +16,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from rig.sim_session import PokeSessionConfig, run_poke_session  # noqa: E402
+from rig.record.sim_session import PokeSessionConfig, run_poke_session  # noqa: E402
 from sim.phantom import Phantom  # noqa: E402
 
 

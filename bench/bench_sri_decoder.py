@@ -12,8 +12,8 @@ import random
 import time
 from collections.abc import Callable
 
-from drivers.sri_codec import CheckMode, Frame, max_frame_rate_hz
-from drivers.sri_decoder import FrameDecoder
+from drivers.sri.codec import CheckMode, Frame, max_frame_rate_hz
+from drivers.sri.decoder import FrameDecoder
 
 
 def make_stream(n: int, check: CheckMode, damage_p: float, seed: int = 0) -> bytes:

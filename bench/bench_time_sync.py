@@ -2,7 +2,7 @@
 
 Each twin gets a clock offset of seconds, a drift of ±100 ppm, a constant latency and millisecond
 one-sided jitter; the session is recorded, then capture times are recomputed offline from the raw
-clock pairs in the file (``rig.reader``) and compared with the true capture times the twins kept.
+clock pairs in the file (``rig.session.reader``) and compared with the true capture times the twins kept.
 Also prints, for contrast, the error of stamping on arrival (receive time).
 
     python bench/bench_time_sync.py [--seconds 60]
@@ -19,8 +19,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from rig.reader import SessionReader  # noqa: E402
-from rig.sim_session import PokeSessionConfig, run_poke_session  # noqa: E402
+from rig.record.sim_session import PokeSessionConfig, run_poke_session  # noqa: E402
+from rig.session.reader import SessionReader  # noqa: E402
 from sim.phantom import PhantomConfig  # noqa: E402
 from sim.timing import TimingModel  # noqa: E402
 

@@ -16,16 +16,16 @@ path. Errors are one line naming the file, the key and what was expected.
 
 from __future__ import annotations
 
-import importlib
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from rig.driver_registry import DriverType
 from rig.errors import UserError
-from rig.safety import SafetyLimits
+from rig.protocol.safety import SafetyLimits
 from rig.toml_reader import ProtocolError, TableReader
 
 __all__ = [
@@ -49,71 +49,30 @@ class BenchConfigError(ProtocolError):
     """A bench config file is invalid; the message names the file, the key and what was expected."""
 
 
-@dataclass(frozen=True, kw_only=True)
-class DriverType:
-    """One entry of the driver registry: where its config and driver classes live.
-
-    :param roles: roles this driver can fill.
-    :param name_in_config: the driver takes its name from its config (``name`` key) instead of ``name=``.
-    """
-
-    name: str
-    roles: tuple[str, ...]
-    module: str
-    config_class: str
-    driver_class: str
-    name_in_config: bool = False
-
-    def classes(self) -> tuple[type, type]:
-        """Import the module now and return (config class, driver class)."""
-        try:
-            module = importlib.import_module(self.module)
-        except ImportError as exc:
-            raise UserError(
-                f"driver type {self.name!r} needs {self.module}, which cannot be imported ({exc})"
-            ) from None
-        try:
-            return getattr(module, self.config_class), getattr(module, self.driver_class)
-        except AttributeError as exc:
-            raise UserError(f"driver type {self.name!r}: {self.module} has no {exc.name}") from None
-
-    def make_config(self, options: Mapping[str, Any], *, role: str) -> Any:
-        """The driver's config object from the TOML keys (``from_mapping`` when the class has one)."""
-        config_cls, _ = self.classes()
-        values = dict(options)
-        if self.name_in_config:
-            values.setdefault("name", role)
-        builder: Callable[..., Any] = getattr(config_cls, "from_mapping", None) or (lambda d: config_cls(**d))
-        return builder(values)
-
-    def make_device(self, config: Any, *, role: str) -> Any:
-        """Construct the driver for ``role``."""
-        _, driver_cls = self.classes()
-        return driver_cls(config) if self.name_in_config else driver_cls(config, name=role)
 
 
-#: type name → where its classes are; the factory in :mod:`rig.runner` reads it
+#: type name → where its classes are; the factory in :mod:`rig.protocol.runner` reads it
 DRIVER_TYPES: dict[str, DriverType] = {
     d.name: d
     for d in (
         DriverType(
             name="sri_m8128",
             roles=("ft",),
-            module="drivers.sri",
+            module="drivers.sri.driver",
             config_class="SriConfig",
             driver_class="SriFtSensor",
         ),
         DriverType(
             name="elfin",
             roles=("arm",),
-            module="drivers.elfin",
+            module="drivers.elfin.driver",
             config_class="ElfinConfig",
             driver_class="ElfinArm",
         ),
         DriverType(
             name="modbus_regulator",
             roles=("regulator",),
-            module="drivers.regulator",
+            module="drivers.regulator.driver",
             config_class="RegulatorConfig",
             driver_class="ModbusRegulator",
             name_in_config=True,
@@ -121,21 +80,21 @@ DRIVER_TYPES: dict[str, DriverType] = {
         DriverType(
             name="realsense",
             roles=("camera",),
-            module="drivers.camera_realsense",
+            module="drivers.camera.realsense",
             config_class="RealSenseConfig",
             driver_class="RealSenseCamera",
         ),
         DriverType(
             name="v4l2",
             roles=("camera",),
-            module="drivers.camera_v4l2",
+            module="drivers.camera.v4l2",
             config_class="V4L2Config",
             driver_class="V4L2Camera",
         ),
         DriverType(
             name="oak",
             roles=("camera",),
-            module="drivers.camera_oak",
+            module="drivers.camera.oak",
             config_class="OakConfig",
             driver_class="OakCamera",
         ),

@@ -17,10 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from sim.elfin_sim import ElfinSimConfig, ElfinSimulator
+from sim.devices.elfin import ElfinSimConfig, ElfinSimulator
+from sim.devices.regulator import RegulatorSim
+from sim.devices.sri import SriSimulator
 from sim.phantom import PhantomConfig
-from sim.regulator_sim import RegulatorSim
-from sim.sri_sim import SriSimulator
 from sim.twins import SimCamera
 from sim.world import SimWorld
 

@@ -1,6 +1,6 @@
 """Typed reading of TOML tables into validated frozen dataclasses, with one-line errors naming the key.
 
-Shared by the protocol files (:mod:`rig.protocol`) and the bench config (:mod:`rig.bench_config`).
+Shared by the protocol files (:mod:`rig.protocol.spec`) and the bench config (:mod:`rig.bench_config`).
 Dataclass ``__post_init__`` checks raise :class:`FieldError` (the field and what was expected);
 :meth:`TableReader.build` turns it into a :class:`ProtocolError` that also names the file and the
 table path::

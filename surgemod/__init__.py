@@ -54,9 +54,9 @@ _WHERE = {
     "compute_modes": "surgemod.pipeline",
     "estimate_forces": "surgemod.pipeline",
     "render_texture_video": "surgemod.overlay",
-    "compare": "surgemod.metrics",
-    "compare_components": "surgemod.metrics",
-    "resample_to_frames": "surgemod.metrics",
+    "compare": "surgemod.evaluation.metrics",
+    "compare_components": "surgemod.evaluation.metrics",
+    "resample_to_frames": "surgemod.evaluation.metrics",
     "EstimatorError": "surgemod.errors",
 }
 

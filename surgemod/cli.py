@@ -39,8 +39,8 @@ class Subcommand:
 
 
 SUBCOMMANDS: dict[str, Subcommand] = {}
-#: Modules imported by `build_parser` that call `register` (add "surgemod.evaluate" here).
-EXTRA_SUBCOMMAND_MODULES: tuple[str, ...] = ("surgemod.evaluate",)
+#: Modules imported by `build_parser` that call `register` (add "surgemod.evaluation.evaluate" here).
+EXTRA_SUBCOMMAND_MODULES: tuple[str, ...] = ("surgemod.evaluation.evaluate",)
 
 
 def register(cmd: Subcommand) -> Subcommand:
@@ -49,6 +49,29 @@ def register(cmd: Subcommand) -> Subcommand:
         raise ValueError(f"surgemod subcommand {cmd.name!r} is registered twice")
     SUBCOMMANDS[cmd.name] = cmd
     return cmd
+
+
+def out_file(value: str) -> Path:
+    """argparse type of an output file: not a folder; its folder is created (with parents) before any work."""
+    path = Path(value)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path}: is a folder (--out names the output file here)")
+    out_dir(str(path.parent))
+    return path
+
+
+def out_dir(value: str) -> Path:
+    """argparse type of an output folder: created with its parents if missing, checked writable."""
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{path}: cannot create the folder ({exc.strerror or exc})") from None
+    if not os.access(path, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{path}: folder is not writable")
+    return path
 
 
 class _Parser(argparse.ArgumentParser):
@@ -178,7 +201,7 @@ def _modes_args(p: argparse.ArgumentParser) -> None:
         "--full-fft", action="store_true", help="full FFT (memory O(N*T)) instead of the streaming K-bin DFT"
     )
     p.add_argument("--spectrum-png", type=Path, help="also plot the power spectrum with the K bins marked")
-    p.add_argument("--out", type=Path, required=True, help="output modes file (.npz)")
+    p.add_argument("--out", type=out_file, required=True, help="output modes file (.npz)")
 
 
 def _modes_run(a: argparse.Namespace) -> int:
@@ -252,7 +275,12 @@ def _estimate_args(p: argparse.ArgumentParser) -> None:
     _add_input_arguments(p, default_segment="all")
     _solve_args(p, roi_required=True)
     p.add_argument("--plot", type=Path, help="also plot the force against time (PNG)")
-    p.add_argument("--out", type=Path, required=True, help="output CSV: t_ns,t_s,u,v,norm,reliable_fraction")
+    p.add_argument(
+        "--out",
+        type=out_file,
+        required=True,
+        help="output CSV (t_ns,t_s,u,v,norm,reliable_fraction) plus a JSON sidecar (same name, .json) saying what they are",
+    )
 
 
 def _estimate_run(a: argparse.Namespace) -> int:
@@ -295,7 +323,7 @@ def _texture_args(p: argparse.ArgumentParser) -> None:
     _add_input_arguments(p, default_segment="all")
     _solve_args(p, roi_required=False)
     p.add_argument("--grid-px", type=int, default=16, help="arrow grid spacing in px (default 16)")
-    p.add_argument("--out", type=Path, required=True, help="output video (.mp4)")
+    p.add_argument("--out", type=out_file, required=True, help="output video (.mp4)")
 
 
 def _texture_run(a: argparse.Namespace) -> int:
@@ -353,6 +381,15 @@ register(
 # in EXTRA_SUBCOMMAND_MODULES.
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("surgebench")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser with every registered subcommand."""
     for mod in EXTRA_SUBCOMMAND_MODULES:
@@ -360,6 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="surgemod", description="SurgeMOD: vision-based force estimation from image-space modes."
     )
+    parser.add_argument("--version", action="version", version=f"surgemod {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for cmd in SUBCOMMANDS.values():
         p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.description or cmd.help)
@@ -392,7 +430,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     # run the registry of the importable module, not this __main__ copy, so that subcommands
-    # registered from other modules (surgemod.evaluate) are found under `python -m surgemod.cli`
+    # registered from other modules (surgemod.evaluation.evaluate) are found under `python -m surgemod.cli`
     from surgemod.cli import main as _main
 
     sys.exit(_main())

@@ -13,6 +13,7 @@ Image-space axes: u right, v up. Force units are arbitrary (see surgemod.solve).
 from __future__ import annotations
 
 import csv
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,19 +140,18 @@ class ForceResult:
     q_pred: np.ndarray | None = None
     g: np.ndarray | None = None
 
-    def write_csv(self, path: str | Path) -> None:
-        """CSV with '#' header lines (method, ROI, axes, units), then t_ns,t_s,u,v,norm,reliable_fraction."""
+    def write_csv(self, path: str | Path) -> Path:
+        """A plain CSV (header first: t_ns,t_s,u,v,norm,reliable_fraction) and a JSON sidecar beside it.
+
+        The sidecar (``forces.csv`` → ``forces.json``) says what the columns are: source, method, ROI,
+        fps, axes and units, so the CSV itself opens in ``pandas.read_csv`` or ``csv.DictReader`` with
+        no options. Returns the sidecar's path.
+        """
         path = Path(path)
         t0 = int(self.t_ns[0])
         with open(path, "w", newline="") as f:
-            f.write(
-                f"# surgemod estimate: source={self.source} method={self.method} roi={self.roi.describe()} fps={self.fps:.6g}\n"
-            )
-            f.write(
-                "# image-space force, u right, v up, arbitrary units; out-of-plane force is invisible to 2D flow\n"
-            )
             w = csv.writer(f)
-            w.writerow(["t_ns", "t_s", "u", "v", "norm", "reliable_fraction"])
+            w.writerow(FORCE_COLUMNS)
             for i in range(len(self.t_ns)):
                 w.writerow(
                     [
@@ -163,12 +163,38 @@ class ForceResult:
                         f"{self.reliable_fraction[i]:.4f}",
                     ]
                 )
+        sidecar = path.with_suffix(".json")
+        sidecar.write_text(json.dumps(self.describe(), indent=2) + "\n", encoding="utf-8")
+        return sidecar
+
+    def describe(self) -> dict[str, object]:
+        """What the CSV's columns are (the JSON sidecar's content)."""
+        return {
+            "producer": "surgemod estimate",
+            "source": self.source,
+            "method": self.method,
+            "roi": self.roi.describe(),
+            "fps": float(self.fps),
+            "t0_ns": int(self.t_ns[0]) if len(self.t_ns) else None,
+            "columns": {
+                "t_ns": "frame capture time, int ns (the clip's clock)",
+                "t_s": "seconds since the first frame",
+                "u": "image-space force, u right (arbitrary units)",
+                "v": "image-space force, v up (arbitrary units)",
+                "norm": "sqrt(u^2 + v^2)",
+                "reliable_fraction": "share of organ-mask pixels with reliable flow",
+            },
+            "note": "out-of-plane force is invisible to 2D flow",
+        }
+
+
+FORCE_COLUMNS = ("t_ns", "t_s", "u", "v", "norm", "reliable_fraction")
 
 
 def read_forces_csv(path: str | Path) -> dict[str, np.ndarray]:
     """Read a forces CSV back: {'t_ns', 't_s', 'u', 'v', 'norm', 'reliable_fraction'} arrays."""
     with open(path, newline="") as f:
-        rows = [r for r in csv.reader(line for line in f if not line.startswith("#"))]
+        rows = list(csv.reader(f))
     head, body = rows[0], rows[1:]
     cols = {name: [r[i] for r in body] for i, name in enumerate(head)}
     out = {k: np.asarray(v, np.float64) for k, v in cols.items() if k != "t_ns"}

@@ -131,7 +131,7 @@ def test_session_attachment_reads_back_identical(full_bundle, tmp_path):
     """Recorded with the lead's recorder, read with the stock MCAP reader."""
     from mcap.reader import make_reader
 
-    from rig.recorder import Recorder
+    from rig.record.recorder import Recorder
 
     att = attachment(full_bundle)
     assert att.media_type == MEDIA_TYPE and att.name.startswith("calibration/bundle-")

@@ -14,7 +14,7 @@ from calibration.capture import (
 from calibration.ft_payload import fit_payload, payload_pose_sequence
 from calibration.handeye import calibrate_handeye_views, pose_sequence, pose_to_matrix
 from calibration.intrinsics import calibrate_images
-from sim.calib_scene import CalibRig
+from sim.calib_rig import CalibRig
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from drivers.elfin import ElfinConfig
+from drivers.elfin.driver import ElfinConfig
 from rig.bench_config import DRIVER_TYPES, BenchConfigError, build_devices, load_bench_config
 from rig.errors import UserError
 
@@ -156,7 +156,7 @@ def test_cli_reports_a_bad_bench_config_in_one_line_with_exit_2(tmp_path):
         [
             sys.executable,
             "-m",
-            "rig.cli_run",
+            "rig.cli.run",
             "run",
             "force_scale",
             "--config",

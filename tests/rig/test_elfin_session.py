@@ -8,9 +8,9 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from drivers.base import ArmStateSample, DeviceEvent
-from drivers.elfin import ElfinArm, ElfinConfig
-from rig.recorder import EVENTS_TOPIC, Recorder
-from sim.elfin_sim import ElfinSimConfig, ElfinSimulator
+from drivers.elfin.driver import ElfinArm, ElfinConfig
+from rig.record.recorder import EVENTS_TOPIC, Recorder
+from sim.devices.elfin import ElfinSimConfig, ElfinSimulator
 
 
 def read(path, topic):

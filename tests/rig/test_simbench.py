@@ -10,14 +10,15 @@ import time
 import numpy as np
 import pytest
 
-from drivers.elfin import ElfinArm, ElfinConfig
-from drivers.pump import Pump
-from drivers.regulator import ModbusRegulator
-from drivers.regulator_config import RegulatorConfig
-from drivers.sri import SriConfig, SriFtSensor
-from drivers.waveform import SquareWave
-from rig.reader import SessionReader
-from rig.recorder import Recorder
+from drivers.elfin.driver import ElfinArm, ElfinConfig
+from drivers.regulator.config import RegulatorConfig
+from drivers.regulator.driver import ModbusRegulator
+from drivers.regulator.pump import Pump
+from drivers.regulator.waveform import SquareWave
+from drivers.sri.config import SriConfig
+from drivers.sri.driver import SriFtSensor
+from rig.record.recorder import Recorder
+from rig.session.reader import SessionReader
 from rig.simbench import ProtocolSimBench
 from sim.phantom import HOME_POSE, SLAB_TOP_M, TOOL_LENGTH_M
 

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from calibration.boards import BoardSpec, detect_board, render_board
-from sim.calib_scene import CalibRig, CalibScene, CalibSceneConfig, Payload, make_pose
+from sim.calib_rig import CalibRig
+from sim.calib_scene import CalibScene, CalibSceneConfig, Payload, make_pose
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from drivers.base import DeviceConnectionError, DeviceEvent, ImageSample, Sample, WrenchSample
-from rig.image_codec import ImageEncoderPool, ImageStorage
-from rig.recorder import Recorder, TimeAnchor
+from rig.record.image_codec import ImageEncoderPool, ImageStorage
+from rig.record.recorder import Recorder, TimeAnchor
 from sim.camera_replay import FrameReplayCamera, McapCameraReplay, ReplayFrame
 
 H, W = 36, 52

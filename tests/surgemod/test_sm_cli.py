@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas
 import pytest
 from sm_sessions import write_session, write_video
 
@@ -72,8 +75,15 @@ def test_modes_estimate_texture_on_videos(files, small_lattice, capsys) -> None:
     assert len(out["t_ns"]) == small_lattice.interaction.n_frames
     np.testing.assert_allclose(out["norm"], np.hypot(out["u"], out["v"]), rtol=1e-6)
     assert out["norm"].max() > 0 and (d / "f.png").is_file()
-    header = (d / "f.csv").read_text().splitlines()[:3]
-    assert "u right, v up" in header[1] and header[2] == "t_ns,t_s,u,v,norm,reliable_fraction"
+    # a plain CSV (header first) that stock readers take with no options; what it is goes in the sidecar
+    with open(d / "f.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["t_ns", "t_s", "u", "v", "norm", "reliable_fraction"] and len(rows) == len(out["t_ns"])
+    frame = pandas.read_csv(d / "f.csv")
+    assert list(frame.columns) == list(rows[0]) and frame["t_ns"].dtype == np.int64
+    np.testing.assert_allclose(frame["norm"].to_numpy(), out["norm"])
+    side = json.loads((d / "f.json").read_text())
+    assert side["method"] == "A" and side["roi"].startswith("box ") and "u right" in side["columns"]["u"]
     rc, err = _run(
         ["texture", files["poke"], "--modes", d / "m.npz", "--roi", box, "--out", d / "o.mp4", "--quiet"],
         capsys,
@@ -194,3 +204,17 @@ def test_real_process_exit_code_and_stderr(files) -> None:
         and proc.stderr.startswith("error: ")
         and "no camera topic" in proc.stderr
     )
+
+
+def test_out_is_checked_before_any_work(files, tmp_path, capsys) -> None:
+    d = files["dir"]
+    # --out names a folder where a file is wanted: refused at once, before the (missing) input is read
+    rc, err = _run(["estimate", tmp_path / "no-such-input.mcap", "--modes", d / "m.npz", "--roi", "1,1,4,4",
+                    "--out", tmp_path], capsys)  # fmt: skip
+    assert rc == 2 and "--out" in err and "is a folder" in err and "no-such-input" not in err, err
+    assert err.count("\n") == 1
+    # a file in folders that do not exist yet: they are made
+    rc, err = _run(["modes", files["natural"], "--mask", files["mask"], "--k", "5",
+                    "--out", tmp_path / "a" / "b" / "m.npz", "--quiet"], capsys)  # fmt: skip
+    assert rc == 0, err
+    assert (tmp_path / "a" / "b" / "m.npz").is_file()

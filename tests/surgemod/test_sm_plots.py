@@ -49,7 +49,7 @@ def test_overlay_draws_texture_and_upward_arrow() -> None:
 
 
 @pytest.mark.parametrize(
-    "name", ["surgemod.clip", "surgemod.masks", "surgemod.metrics", "surgemod.backend", "surgemod.synthetic"]
+    "name", ["surgemod.clip", "surgemod.masks", "surgemod.evaluation.metrics", "surgemod.backend", "surgemod.synthetic"]
 )
 def test_docstring_examples_run(name: str) -> None:
     result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from surgemod.evaluation.metrics import compare
 from surgemod.masks import Roi
-from surgemod.metrics import compare
 from surgemod.modes import ModeConfig
 from surgemod.pipeline import EstimateConfig, ModesPipelineConfig, compute_modes, estimate_forces
 from surgemod.solve import SolveConfig

@@ -1,3 +1,0 @@
-"""The paper's experiments as protocol files (package data); list them with ``rig.protocol.shipped_protocols()``."""
-
-__all__: list[str] = []

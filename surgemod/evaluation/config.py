@@ -1,0 +1,71 @@
+"""What an evaluation is run with: the settings (:class:`EvaluateConfig`) and one environment's context."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from surgemod.errors import ConfigError
+from surgemod.evaluation.groundtruth import (
+    CameraModel,
+    ToolGeometry,
+)
+from surgemod.flow import FlowConfig
+from surgemod.modes import ModeBasis
+from surgemod.solve import SolveConfig
+
+__all__ = ["EnvContext", "EvaluateConfig"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvaluateConfig:
+    """How a dataset is scored.
+
+    :param k: mode bins; ``method``: force estimator (A default); ``max_lag_s``: NCC lag window.
+    :param roi_size_mm: side of the ROI square on the tissue surface, mm.
+    :param roi_offset_mm: distance of the ROI centre from the contact towards the camera, mm.
+    :param settle_s: skip this much of each session's start (the sim slab settles under gravity).
+    :param pump_compensation: "template" (subtract the free pumping response, pumping sessions only) or "none".
+    :param paint_tool: replace tool pixels by the reference frame's before the flow.
+    :param plots: write the figures; ``only``: evaluate only sessions whose name matches this glob.
+    """
+
+    k: int = 20
+    method: str = "A"
+    max_lag_s: float = 1.0
+    roi_size_mm: float = 8.0
+    roi_offset_mm: float = 7.0
+    settle_s: float = 0.5
+    pump_compensation: str = "template"
+    paint_tool: bool = True
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    plots: bool = True
+    only: str | None = None
+
+    def __post_init__(self) -> None:
+        SolveConfig(method=self.method)  # type: ignore[arg-type]  # validates the method
+        if not 0 < self.max_lag_s <= 10:
+            raise ConfigError("evaluate.max_lag_s", self.max_lag_s, "a window in (0, 10] s")
+        if not 1 <= self.roi_size_mm <= 40:
+            raise ConfigError("evaluate.roi_size_mm", self.roi_size_mm, "a size in [1, 40] mm")
+        if not 0 <= self.roi_offset_mm <= 30:
+            raise ConfigError("evaluate.roi_offset_mm", self.roi_offset_mm, "a distance in [0, 30] mm")
+        if not 0 <= self.settle_s <= 5:
+            raise ConfigError("evaluate.settle_s", self.settle_s, "a time in [0, 5] s")
+        if self.pump_compensation not in ("template", "none"):
+            raise ConfigError("evaluate.pump_compensation", self.pump_compensation, "one of template, none")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EnvContext:
+    """One environment of a dataset: calibration, camera, organ mask, surface height and modes."""
+
+    name: str
+    bundle: Any
+    camera: CameraModel
+    mask: np.ndarray
+    surface_z_m: float
+    tool: ToolGeometry
+    modes: ModeBasis | None = None

@@ -1,0 +1,250 @@
+"""``surgemod evaluate DIR``: score the estimator on a recorded dataset the way the paper does (§4.1).
+
+Per environment the mode shapes come from its natural-motion session (organ mask from the dataset,
+tool masked, whole pump periods); per poke session, and per contact point within it, the contact
+force is estimated in a small ROI just in front of the contact (the tool hides the contact itself;
+its pixels are masked and painted out before the flow) and compared with the F/T force projected
+into image space (:mod:`surgemod.evaluation.groundtruth`), resampled to the frame times, z-scored: max NCC over
+±``max_lag_s`` with its lag, then cosine, RMSE and MAE on the non-circular overlap at that lag
+(:mod:`surgemod.evaluation.metrics`), for the norm, u and v. In pumping sessions the free pumping response,
+learned from the clip's rest frames, is subtracted first (the uncompensated scores are kept too).
+The per-session steps are in :mod:`surgemod.evaluation.scoring`; :mod:`surgemod.evaluation.report` writes the
+paper's tables and figures. No-contact control sessions are estimated too: their force should stay
+flat, and their spread is reported relative to the poke sessions'.
+
+Example::
+
+    rig dataset --sim --out data --size small
+    surgemod evaluate data --out data/report
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from surgemod.cli import Subcommand, out_dir, register
+from surgemod.errors import InputFileError
+from surgemod.evaluation.config import EnvContext, EvaluateConfig
+from surgemod.evaluation.groundtruth import CameraModel, ToolGeometry, read_streams
+from surgemod.evaluation.scoring import ClipScore, ControlScore, score_control, score_session
+from surgemod.evaluation.segments import prepare, session_clip
+from surgemod.masks import load_mask
+from surgemod.modes import ModeBasis, ModeConfig
+from surgemod.pipeline import ModesPipelineConfig, compute_modes
+
+__all__ = ["EvaluateConfig", "ClipScore", "ControlScore", "Evaluation", "evaluate_dataset", "load_manifest"]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Evaluation:
+    """Everything an evaluation produced (the report files are written from it).
+
+    :param textures: environment → (frames, (H, W, 2) force textures, titles, organ mask) for the figure.
+    """
+
+    root: Path
+    out_dir: Path
+    config: EvaluateConfig
+    scores: tuple[ClipScore, ...]
+    controls: tuple[ControlScore, ...]
+    modes: dict[str, ModeBasis]
+    skipped: tuple[str, ...]
+    wall_s: float
+    textures: dict[str, Any] = field(default_factory=dict)
+
+
+def load_manifest(root: str | Path) -> dict[str, Any]:
+    """Read and check DIR/manifest.json of a dataset written by ``rig dataset``."""
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise InputFileError(
+            path, "no dataset manifest here (generate one with `rig dataset --sim --out DIR`)"
+        )
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputFileError(path, f"not a JSON manifest ({exc})") from exc
+    if doc.get("format") != "surgebench-dataset" or doc.get("version") != 1:
+        raise InputFileError(path, "not a surgebench-dataset version 1 manifest")
+    return doc
+
+
+def load_environment(root: Path, name: str, manifest: dict[str, Any]) -> EnvContext:
+    """Calibration bundle, camera, organ mask and tool of one environment of the dataset."""
+    from calibration.bundle import CalibrationBundle
+
+    entry = manifest["environments"][name]
+    bundle = CalibrationBundle.load(root / entry["calibration"])
+    camera = CameraModel.from_bundle(bundle)
+    w, h = camera.image_size
+    mask = load_mask(root / entry["organ_mask"], (h, w), what=f"{name} organ mask")
+    tool = manifest["tool"]
+    return EnvContext(name=name, bundle=bundle, camera=camera, mask=mask, surface_z_m=float(tool["surface_z_m"]),
+                      tool=ToolGeometry.from_dict(tool))  # fmt: skip
+
+
+def environment_modes(env: EnvContext, spec: dict[str, Any], root: Path, cfg: EvaluateConfig) -> ModeBasis:
+    """Mode shapes from the natural-motion session ``spec`` (its rest phase, tool masked and painted out)."""
+    clip = session_clip(spec, root, cfg)
+    lead = spec.get("lead_in_s")
+    if lead:
+        clip = clip.select_time(0.0, max(0.5, float(lead) - cfg.settle_s - 0.1))  # before the final vent
+    if spec.get("pump_hz"):  # whole pump periods: the pump frequency falls on an rFFT bin (no leakage)
+        period = clip.fps / float(spec["pump_hz"])
+        n = int(round(period * np.floor(clip.n_frames / period)))
+        if n >= 2 * cfg.k:
+            clip = clip.slice(0, n)
+    flow_clip, tool = prepare(clip, env, read_streams(root / spec["file"]), cfg)
+    pipe = ModesPipelineConfig(modes=ModeConfig(k=cfg.k), flow=cfg.flow)
+    return compute_modes(flow_clip, env.mask, config=pipe, tool_mask=tool)
+
+
+def evaluate_dataset(
+    root: str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    config: EvaluateConfig | None = None,
+    log: Callable[[str], None] | None = None,
+) -> Evaluation:
+    """Score every completed poke session of the dataset at ``root``; write the report into ``out_dir``.
+
+    ``out_dir`` defaults to ``root/report``; the tables (Markdown and JSON) and figures are written by
+    :func:`surgemod.evaluation.report.write_report`, the modes of each environment as ``modes_<env>.npz``.
+    """
+    from surgemod.evaluation.report import write_report
+    from surgemod.threads import blas_threads
+
+    cfg = config or EvaluateConfig()
+    root = Path(root)
+    out = Path(out_dir) if out_dir is not None else root / "report"
+    say = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    doc = load_manifest(root)
+    series_dir = out / "series"
+    series_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    wanted = [
+        s
+        for s in doc["sessions"]
+        if cfg.only is None or s["role"] == "modes" or fnmatch.fnmatch(s["name"], cfg.only)
+    ]
+    skipped = [f"{s['name']}: {s['status']}" for s in wanted if s["status"] != "completed"]
+    sessions = [s for s in wanted if s["status"] == "completed"]
+    scores: list[ClipScore] = []
+    controls: list[ControlScore] = []
+    modes: dict[str, ModeBasis] = {}
+    textures: dict[str, Any] = {}
+    with blas_threads(1):  # small SVD/QR calls: faster single-threaded (surgemod/threads.py)
+        for env_name, entry in doc["environments"].items():
+            todo = [s for s in sessions if s["environment"] == env_name and s["role"] != "modes"]
+            base = next((s for s in sessions if s["name"] == entry.get("modes_session")), None)
+            if not todo:
+                continue
+            if base is None:
+                skipped += [f"{s['name']}: no natural-motion session for {env_name}" for s in todo]
+                continue
+            t1 = time.perf_counter()
+            env = load_environment(root, env_name, doc)
+            env = replace(env, modes=environment_modes(env, base, root, cfg))
+            assert env.modes is not None
+            modes[env_name] = env.modes
+            env.modes.save(out / f"modes_{env_name}.npz")
+            say(f"{env_name}: {env.modes.n_modes} modes from {base['name']} ({env.modes.n_frames} frames, "
+                f"{env.modes.freqs_hz.min():.2f}-{env.modes.freqs_hz.max():.2f} Hz, {time.perf_counter() - t1:.1f} s)")  # fmt: skip
+            for spec in todo:
+                t1 = time.perf_counter()
+                if spec["role"] == "control":
+                    controls.append(score_control(spec, env, root, cfg, series_dir))
+                    say(f"{spec['name']}: no-contact control, predicted |F| std {controls[-1].pred_norm_std:.4g} "
+                        f"({time.perf_counter() - t1:.1f} s)")  # fmt: skip
+                    continue
+                new = score_session(spec, env, root, cfg, series_dir, textures if cfg.plots else None)
+                scores += new
+                for c in new:
+                    m = c.metrics
+                    say(f"{c.clip_id}: CC norm {m['norm']['ncc']:.3f} (lag {m['norm']['lag_s']:+.2f} s), "
+                        f"u {m['u']['ncc']:.3f}, v {m['v']['ncc']:.3f} ({time.perf_counter() - t1:.1f} s)")  # fmt: skip
+    controls = [_with_ratio(c, scores) for c in controls]
+    ev = Evaluation(root=root, out_dir=out, config=cfg, scores=tuple(scores), controls=tuple(controls), modes=modes,
+                    skipped=tuple(skipped), wall_s=time.perf_counter() - t0, textures=textures)  # fmt: skip
+    write_report(ev, doc)
+    return ev
+
+
+def _with_ratio(c: ControlScore, scores: list[ClipScore]) -> ControlScore:
+    pokes = [s.pred_norm_std for s in scores if s.environment == c.environment]
+    if not pokes:
+        return c
+    return ControlScore(**{**asdict(c), "std_ratio": c.pred_norm_std / float(np.mean(pokes))})
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "dataset", type=Path, help="dataset directory written by `rig dataset` (holds manifest.json)"
+    )
+    p.add_argument("--out", type=out_dir, help="report folder, created if missing (default DATASET/report)")
+    p.add_argument(
+        "--method",
+        choices=["A", "B", "C", "disp", "vel", "acc"],
+        default="A",
+        help="force estimator (default A)",
+    )
+    p.add_argument("--k", type=int, default=20, help="mode bins (default 20)")
+    p.add_argument("--max-lag-s", type=float, default=1.0, help="NCC lag window, ± seconds (default 1)")
+    p.add_argument("--roi-size-mm", type=float, default=8.0, help="ROI side on the tissue, mm (default 8)")
+    p.add_argument(
+        "--roi-offset-mm",
+        type=float,
+        default=7.0,
+        help="ROI centre distance from the contact towards the camera, mm (default 7)",
+    )
+    p.add_argument(
+        "--pump-compensation",
+        choices=["template", "none"],
+        default="template",
+        help="subtract the free pumping response learned from rest frames (default template)",
+    )
+    p.add_argument(
+        "--no-paint-tool", action="store_true", help="do not paint the tool out of the frames before the flow"
+    )
+    p.add_argument(
+        "--only", help="evaluate only the sessions whose name matches this glob (e.g. 'phantom_*')"
+    )
+    p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
+    p.add_argument("--quiet", action="store_true", help="no per-session lines")
+
+
+def _run(a: argparse.Namespace) -> int:
+    if not a.dataset.is_dir():
+        raise InputFileError(a.dataset, "no such dataset directory")
+    cfg = EvaluateConfig(k=a.k, method=a.method, max_lag_s=a.max_lag_s, roi_size_mm=a.roi_size_mm,
+                         roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
+                         paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only)  # fmt: skip
+    ev = evaluate_dataset(a.dataset, a.out, config=cfg, log=(lambda s: None) if a.quiet else None)
+    print((ev.out_dir / "tables.md").read_text(encoding="utf-8"))
+    return 0
+
+
+register(
+    Subcommand(
+        name="evaluate",
+        help="score the estimator on a dataset: the paper's tables and figures",
+        add_arguments=_args,
+        run=_run,
+        description="Modes from each environment's natural-motion session, contact force near each poke, compared "
+        "with the F/T force projected into image space: max NCC (with lag), cosine, RMSE, MAE for the norm, u and "
+        "v; tables (Markdown, JSON) and figures in the report directory.",
+    )
+)

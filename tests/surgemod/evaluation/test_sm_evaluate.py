@@ -1,0 +1,229 @@
+"""`surgemod evaluate`: its pieces against hand-computed cases, and a simulated phantom dataset end to end.
+
+The metric definitions themselves (self-score 1, lag and its sign, non-circular overlap, bounded
+window, anti-aliased resampling) are tested in test_sm_metrics.py; here: what the evaluation adds.
+"""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from surgemod.clip import Clip
+from surgemod.evaluation.config import EnvContext, EvaluateConfig
+from surgemod.evaluation.groundtruth import CameraModel, SessionStreams, ToolGeometry, tool_masks
+from surgemod.evaluation.report import (
+    COMPONENTS,
+    METRICS,
+    environment_table,
+    overall_table,
+    render_markdown,
+    summarise,
+)
+from surgemod.evaluation.segments import groups, paint_out_tool, pump_template, roi_box
+
+
+def _score(env: str, variant: str, force: str, ncc: float) -> SimpleNamespace:
+    m = {"ncc": ncc, "cosine": ncc, "rmse": 1 - ncc, "mae": (1 - ncc) / 2}
+    return SimpleNamespace(
+        environment=env, variant=variant, force_type=force, metrics={c: dict(m) for _, c in COMPONENTS}
+    )
+
+
+def test_summary_uses_the_population_std() -> None:
+    s = summarise([0.7, 0.8, 0.9, 1.0])
+    assert s["mean"] == pytest.approx(0.85, abs=1e-6) and s["std"] == pytest.approx(
+        np.sqrt(0.0125), abs=1e-6
+    )  # ddof 0 (ddof 1: 0.129)
+    assert (s["max"], s["min"], s["n"]) == (1.0, 0.7, 4)
+    assert summarise([])["n"] == 0
+
+
+def test_tables_have_the_papers_layout() -> None:
+    scores = [_score("phantom", "static", "normal", 0.9), _score("phantom", "pumping", "shear", 0.7),
+              _score("exvivo", "static", "shear", 0.8), _score("exvivo", "pumping", "normal", 0.6),
+              _score("exvivo", "static", "normal", 1.0)]  # fmt: skip
+    overall = overall_table(scores)
+    assert [c["label"] for c in overall["columns"]] == ["Complete", "Phantom", "Ex-Vivo"]
+    assert [c["n"] for c in overall["columns"]] == [5, 2, 3]
+    assert overall["cells"]["ncc"]["norm"]["exvivo"]["mean"] == pytest.approx(0.8)
+    md = render_markdown(overall, "t").splitlines()
+    body = [line for line in md if line.startswith("| ") and "Statistic" not in line]
+    assert (
+        len(body) == len(METRICS) * len(COMPONENTS) * 2
+    )  # Mean ± Std and Max – Min per metric and component
+    assert (
+        body[0].startswith("| **CC** | Norm | Mean ± Std | 0.800 ± 0.141")
+        and "Max – Min | 1.000 – 0.600" in body[1]
+    )
+    assert [b.split("|")[1].strip() for b in body[::6]] == ["**CC**", "**CS**", "**RMSE**", "**MAE**"]
+    # per environment: Static / Pumping × Normal / Shear, only the columns present (ex-vivo has no pumping shear)
+    assert [c["label"] for c in environment_table(scores, "phantom")["columns"]] == [
+        "Static Normal",
+        "Pumping Shear",
+    ]
+    assert [c["label"] for c in environment_table(scores, "exvivo")["columns"]] == [
+        "Static Normal", "Static Shear", "Pumping Normal"]  # fmt: skip
+
+
+def test_pump_template_recovers_the_periodic_part() -> None:
+    fps, hz = 30.0, 2.0
+    t_ns = np.round(np.arange(240) / fps * 1e9).astype(np.int64)
+    periodic = np.stack([np.sin(2 * np.pi * hz * t_ns / 1e9), np.cos(2 * np.pi * hz * t_ns / 1e9)], axis=1)
+    push = np.zeros((240, 2))
+    push[100:160, 1] = -5.0  # the contact force, away from rest
+    rest = np.ones(240, bool)
+    rest[90:170] = False
+    tmpl = pump_template(periodic + push, t_ns, rest, pump_hz=hz, t_pump_ns=0, fps=fps)
+    np.testing.assert_allclose(
+        tmpl, periodic, atol=1e-9
+    )  # 15 frames per period: every phase bin is seen at rest
+    np.testing.assert_allclose(periodic + push - tmpl, push, atol=1e-9)
+
+
+def test_groups_split_sessions_at_each_new_contact_point() -> None:
+    s = 1_000_000_000
+    ev = [(0, "phase", "rest"), (2 * s, "trial", json.dumps({"point_mm": [0, 0]})), (2 * s, "phase", "approach"),
+          (5 * s, "phase", "rest"), (7 * s, "trial", json.dumps({"point_mm": [0, 0]})), (10 * s, "phase", "rest"),
+          (12 * s, "trial", json.dumps({"point_mm": [15, 0]})), (15 * s, "phase", "rest")]  # fmt: skip
+    streams = SessionStreams(wrench_t_ns=np.array([0, 1]), force_n=np.zeros((2, 3)), arm_t_ns=np.array([0, 1]),
+                             arm_pose=np.zeros((2, 6)), events=tuple(ev))  # fmt: skip
+    out = groups(streams, s // 2, 30 * s, rest_s=2.0)
+    # two trials at the centre form one clip from the first rest (after settling) to the next point's trial;
+    # the last clip starts at the rest before its trial and ends rest_s after its final rest begins
+    assert out == [((0.0, 0.0), s // 2, 12 * s), ((15.0, 0.0), 10 * s, 17 * s)]
+
+
+def _down_camera(hw=(120, 160)) -> CameraModel:
+    """A camera 20 cm above the origin looking straight down (image x = world x, image down = world −y)."""
+    t = np.eye(4)
+    t[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    t[:3, 3] = (0.0, -0.02, 0.2)
+    k = np.array([[150.0, 0, (hw[1] - 1) / 2], [0, 150.0, (hw[0] - 1) / 2], [0, 0, 1]])
+    return CameraModel(camera_matrix=k, dist_coeffs=np.zeros(0), T_base_cam=t, image_size=(hw[1], hw[0]))
+
+
+def test_tool_mask_roi_and_painting() -> None:
+    cam, hw = _down_camera(), (120, 160)
+    tool = ToolGeometry()
+    flange = np.array(
+        [[0.0, 0.0, 180.0, 0.0, 0.0, 0.0]]
+    )  # mm: tip 25 mm above the base origin, 17.5 cm below the camera
+    streams = SessionStreams(wrench_t_ns=np.array([0, 10]), force_n=np.zeros((2, 3)), arm_t_ns=np.array([0, 10]),
+                             arm_pose=np.repeat(flange, 2, axis=0))  # fmt: skip
+    m = tool_masks(streams, np.array([0, 5]), cam, tool, hw=hw)
+    tip = cam.project(np.array([[0.0, 0.0, 0.025]]))[0]
+    assert m.shape == (2, *hw) and m[0, int(round(tip[1])), int(round(tip[0]))]
+    r_px = 150.0 * 0.005 / 0.175  # the tool's radius at the tip's depth, ≈ 4.3 px
+    row, col = int(round(tip[1])), int(round(tip[0]))
+    assert m[0, row, col - int(r_px) + 1] and m[0, row, col + int(r_px) - 1]  # at least the tip's width
+    assert not m[0, 5, 5]
+    env = EnvContext(name="e", bundle=None, camera=cam, mask=np.ones(hw, bool), surface_z_m=0.025, tool=tool)
+    x, y, w, h = roi_box(env, (0.0, 0.0), EvaluateConfig(roi_offset_mm=10.0, roi_size_mm=8.0))
+    assert (
+        y > tip[1] and abs(x + (w - 1) / 2 - tip[0]) <= 1
+    )  # towards the camera (−y world = down in this image)
+    assert w == pytest.approx(150 * 0.008 / 0.175, abs=1.5) and not m[0, y : y + h, x : x + w].any()
+    frames = np.random.default_rng(0).integers(0, 255, (2, *hw, 3), dtype=np.uint8)
+    painted = np.stack(list(paint_out_tool(Clip.from_array(frames, fps=30.0), m, dilate_px=0).iter_frames()))
+    np.testing.assert_array_equal(painted[1][m[1]], frames[0][m[1]])  # the tool shows the reference frame
+    np.testing.assert_array_equal(painted[1][~m[1]], frames[1][~m[1]])
+
+
+# --------------------------------------------------------------------------- a simulated dataset end to end
+
+
+@pytest.fixture(scope="module")
+def phantom_dataset(tmp_path_factory):
+    """A natural-motion baseline, a static and a pumped poke session and a no-contact control (320×240)."""
+    from rig.dataset.generate import DatasetConfig, SessionSpec, generate_dataset
+
+    short = ("protocol.lead_in_s=1.2", "protocol.rest_s=0.8", "defaults={}")
+    specs = [
+        SessionSpec(name="phantom_natural", environment="phantom", role="modes", protocol="natural_motion",
+                    experiment="natural_motion", variant="pumping", overrides=("protocol.lead_in_s=3.5",), seed=1),
+        SessionSpec(name="phantom_01_force_scale_static", environment="phantom", role="poke", protocol="force_scale",
+                    experiment="force_scale", variant="static", force_type="normal", seed=2, overrides=short + (
+                        "trials=[{point_mm = [0.0, 0.0], force_n = 3.0, lock_s = 0.6},"
+                        " {point_mm = [0.0, 0.0], force_n = 6.0, lock_s = 0.6}]",)),
+        SessionSpec(name="phantom_02_breathing_noise_pumping", environment="phantom", role="poke",
+                    protocol="breathing_noise", experiment="breathing_noise", variant="pumping", force_type="normal",
+                    seed=3, overrides=short + ("trials=[{point_mm = [0.0, 0.0], depth_mm = 2.5, lock_s = 1.2}]",)),
+        SessionSpec(name="phantom_control_static", environment="phantom", role="control", protocol="natural_motion",
+                    experiment="control", variant="static", overrides=("pumping.enabled=false", "protocol.lead_in_s=1.5"),
+                    seed=4),
+    ]  # fmt: skip
+    root = tmp_path_factory.mktemp("dataset")
+    generate_dataset(root, DatasetConfig(size="small", natural_s=3.5, environments=("phantom",)), specs=specs,
+                     log=lambda line: None)  # fmt: skip
+    return root
+
+
+@pytest.fixture(scope="module")
+def evaluation(phantom_dataset):
+    from surgemod.evaluation.evaluate import evaluate_dataset
+
+    return evaluate_dataset(phantom_dataset, phantom_dataset / "report", log=lambda line: None)
+
+
+@pytest.mark.slow
+def test_phantom_pokes_correlate_with_the_ft_sensor(evaluation) -> None:
+    """Issue 10: modes from the natural-motion clip, then pokes: max NCC of the norm >= 0.85 (u, v reported)."""
+    by = {s.clip_id: s for s in evaluation.scores}
+    assert set(by) == {"phantom_01_force_scale_static", "phantom_02_breathing_noise_pumping"}
+    for s in by.values():
+        m = s.metrics
+        print(f"{s.clip_id}: CC norm {m['norm']['ncc']:.3f} (lag {m['norm']['lag_s']:+.2f} s), "
+              f"u {m['u']['ncc']:.3f}, v {m['v']['ncc']:.3f}")  # fmt: skip
+        assert m["norm"]["ncc"] >= 0.85 and abs(m["norm"]["lag_s"]) <= 1.0
+        assert (
+            m["v"]["ncc"] >= 0.85
+        )  # a normal push is mostly vertical in this view; u is near noise at the centre
+    pumped = by["phantom_02_breathing_noise_pumping"]
+    assert (
+        pumped.metrics_raw is not None and pumped.metrics_raw["norm"]["ncc"] < pumped.metrics["norm"]["ncc"]
+    )
+    (control,) = evaluation.controls
+    assert control.std_ratio is not None and control.std_ratio < 0.05  # no contact: the estimate stays flat
+
+
+@pytest.mark.slow
+def test_report_files_and_figures(evaluation) -> None:
+    out = evaluation.out_dir
+    md = (out / "tables.md").read_text()
+    assert "| **CC** | Norm | Mean ± Std |" in md and "Complete (n=2)" in md and "Phantom (n=2)" in md
+    assert "Static Normal (n=1)" in md and "Pumping Normal (n=1)" in md and "0.832 ± 0.068" in md
+    figures = {p.name for p in (out / "figures").iterdir()}
+    assert {"comparison_phantom_01_force_scale_static.png", "spectrum_mean.png", "textures_phantom.png",
+            "control_phantom_control_static.png"} <= figures  # fmt: skip
+    assert (out / "modes_phantom.npz").is_file() and (
+        out / "series" / "phantom_01_force_scale_static.csv"
+    ).is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.subprocess
+def test_cli_evaluate_twice_gives_identical_numbers(phantom_dataset, evaluation, tmp_path, capsys) -> None:
+    from surgemod import cli
+
+    assert (
+        cli.main(
+            ["evaluate", str(phantom_dataset), "--out", str(tmp_path / "again"), "--no-plots", "--quiet"]
+        )
+        == 0
+    )
+    assert "### Validation metrics" in capsys.readouterr().out
+    first = (evaluation.out_dir / "tables.json").read_bytes()
+    assert (tmp_path / "again" / "tables.json").read_bytes() == first
+    assert json.loads(first)["config"]["pump_compensation"] == "template"
+
+
+def test_cli_evaluate_without_a_dataset_is_one_line_exit_2(tmp_path, capsys) -> None:
+    from surgemod import cli
+
+    assert cli.main(["evaluate", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "manifest" in err[0]

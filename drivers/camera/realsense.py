@@ -159,6 +159,7 @@ class RealSenseCamera(ThreadedCamera):
         self._serial: str | None = None
         self._unwrap = HardwareClockUnwrapper()
         self._depth_scale_m: float | None = None
+        self.playback_device: Any = None  # the rs.playback of a .bag source, resolved by configure()
         self.device_name = ""
         self.global_time_sensors: list[str] = []
         self.end_of_file = threading.Event()
@@ -225,7 +226,13 @@ class RealSenseCamera(ThreadedCamera):
             if cfg.record_path is not None:
                 rc.enable_record_to_file(str(cfg.record_path))
         self._pipe = rs.pipeline(self._ctx)
-        if cfg.playback_path is None and not rc.can_resolve(rs.pipeline_wrapper(self._pipe)):
+        if cfg.playback_path is not None:
+            # Real time off *before* the pipeline starts: set after start(), a file plays in real time
+            # until then and the pipeline keeps only the newest frameset, so a start delayed by a
+            # loaded machine lost the first frames. The pipeline reuses the device resolved here.
+            self.playback_device = rc.resolve(rs.pipeline_wrapper(self._pipe)).get_device().as_playback()
+            self.playback_device.set_real_time(False)  # every frame, as fast as we take them
+        elif not rc.can_resolve(rs.pipeline_wrapper(self._pipe)):
             requested = f"colour {cfg.width}x{cfg.height} RGB8@{cfg.fps}" + (
                 f" + depth {cfg.depth_width}x{cfg.depth_height} Z16@{cfg.fps}" if cfg.depth else ""
             )
@@ -254,9 +261,7 @@ class RealSenseCamera(ThreadedCamera):
         except RuntimeError as exc:
             raise DeviceConnectionError(f"{self}: pipeline did not start ({exc})") from None
         device = profile.get_device()
-        if self.config.playback_path is not None:
-            device.as_playback().set_real_time(False)  # deliver every frame, as fast as we take them
-        elif self.config.global_time:
+        if self.config.playback_path is None and self.config.global_time:
             self.global_time_sensors = _enable_global_time(rs, device)
         color = profile.get_stream(rs.stream.color).as_video_stream_profile()
         self.width, self.height, self.fps = color.width(), color.height(), float(color.fps())

@@ -242,6 +242,9 @@ def test_bag_is_written_and_read_back_with_the_same_frames_and_timestamps(frames
     back = Collector()
     cam.subscribe(back)
     with cam:
+        # real time is off before the pipeline starts: set after start(), the file played in real
+        # time until then and a start delayed by a loaded machine lost the first frames
+        assert cam.playback_device is not None and not cam.playback_device.is_real_time()
         cam.start()
         assert cam.wait_end_of_file(20.0)
     assert (cam.width, cam.height) == (W, H)

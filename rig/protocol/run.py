@@ -1,7 +1,7 @@
 """Run one protocol session from a script or the CLI: build the runner, handle Ctrl-C and Ctrl-Z, close.
 
 >>> import tempfile
->>> from rig.protocol.spec import load_protocol
+>>> from rig.protocol.files import load_protocol
 >>> out = tempfile.mkdtemp()
 >>> result = run_protocol(load_protocol("natural_motion").quick(), None, out, seed=1, camera=False,
 ...                       phantom_overrides={"cellcount": (4, 4, 1)})

@@ -38,7 +38,7 @@ from drivers.base import (
 )
 from rig.errors import RecorderError
 from rig.record import messages as msgs
-from rig.record.clockmodel import OnlineClock
+from rig.record.clockonline import OnlineClock
 from rig.record.recover import marker_path
 
 #: Message type of each topic suffix the recorder writes.
@@ -103,7 +103,7 @@ class Recorder:
     :param queue_size: messages buffered between acquisition threads and the writer.
     :param block_when_full: wait instead of dropping when the queue is full (simulation).
     :param capture_time: device name, sample → capture time in host ns; default: each device's
-        online clock model (:class:`~rig.record.clockmodel.OnlineClock`), whose raw pairs and fit go to
+        online clock model (:class:`~rig.record.clockonline.OnlineClock`), whose raw pairs and fit go to
         ``/clock/<device>`` so a reader can refit offline.
     :param clock_latency_ns: known constant transport latency per device, subtracted from mapped times.
     :param image_encoder: turns an ImageSample into (topic suffix, message dict); default raw rgb8.

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from rig.record.clockmodel import OnlineClock, fit_lower_envelope, map_offline, split_segments
+from rig.record.clockmodel import fit_lower_envelope, map_offline, split_segments
+from rig.record.clockonline import OnlineClock
 
 
 def _pairs(n=6000, rate=300.0, offset_s=4.2, drift_ppm=100.0, latency_ms=2.0, jitter_ms=1.0, seed=0):

@@ -16,6 +16,7 @@ import numpy as np
 
 from rig.errors import UserError
 from rig.record.clockmodel import fit_offline
+from rig.session.clockquality import clock_quality, is_unexplained
 from rig.session.reader import SessionReader
 
 SEQ_MODULO = {"ft": 65536}
@@ -30,6 +31,8 @@ class Thresholds:
     :param max_jitter_p99_ms: 99th percentile of |interval − nominal| of capture times, per stream.
     :param max_clock_residual_p99_ms: 99th percentile of receive delay above the fitted clock line.
     :param max_clock_resets: clock resets or jumps allowed per device.
+    :param max_clock_unexplained_ms: highest local floor of the receive delays above the clock fit (see
+        :mod:`rig.session.clockquality`): above it, the pairs hold a structure no clock model explains.
     :param max_ft_bias_drift_n: change of the resting F/T force between rest phases.
     :param max_pressure_rms_bar: RMS of measured − commanded pressure outside the settling windows.
     :param pressure_settle_s: time after each setpoint change excluded from tracking error.
@@ -39,6 +42,7 @@ class Thresholds:
     max_jitter_p99_ms: float = 5.0
     max_clock_residual_p99_ms: float = 20.0
     max_clock_resets: int = 0
+    max_clock_unexplained_ms: float = 0.5
     max_ft_bias_drift_n: float = 0.2
     max_pressure_rms_bar: float = 0.03
     pressure_settle_s: float = 0.15
@@ -75,6 +79,10 @@ class StreamQuality:
     clock_segments: int = 1
     clock_residual_p99_ms: float = 0.0
     drift_ppm: float = 0.0
+    drift_change_ppm: float = 0.0
+    clock_unexplained_ms: float = 0.0
+    clock_unexplained_at_s: float = 0.0
+    clock_noise_ms: float = 0.0
 
 
 @dataclass
@@ -94,10 +102,11 @@ class Report:
     def to_text(self) -> str:
         lines = [f"{self.path}: {self.verdict.upper()}" + (" (partial file)" if self.partial else "")]
         lines.append(f"  {'stream':<22}{'n':>7}{'rate Hz':>9}{'jitter p99 ms':>15}{'gaps':>6}{'lost':>6}"
-                     f"{'clock p99 ms':>14}{'drift ppm':>11}{'resets':>8}")
+                     f"{'clock p99 ms':>14}{'drift ppm':>11}{'resets':>8}{'Δrate ppm':>11}{'unexpl. ms':>12}")
         for s in self.streams:
             lines.append(f"  {s.topic:<22}{s.count:>7}{s.rate_hz:>9.1f}{s.jitter_p99_ms:>15.2f}{s.seq_gaps:>6}"
-                         f"{s.lost:>6}{s.clock_residual_p99_ms:>14.2f}{s.drift_ppm:>11.1f}{s.clock_segments - 1:>8}")
+                         f"{s.lost:>6}{s.clock_residual_p99_ms:>14.2f}{s.drift_ppm:>11.1f}{s.clock_segments - 1:>8}"
+                         f"{s.drift_change_ppm:>11.2f}{s.clock_unexplained_ms:>12.3f}")
         if self.ft_bias_drift_n is not None:
             lines.append(f"  F/T bias drift between rest phases: {self.ft_bias_drift_n:.3f} N")
         if self.pressure_rms_bar is not None:
@@ -141,7 +150,10 @@ def _stream_quality(reader: SessionReader, topic: str, device: str) -> StreamQua
                       drop_fraction=lost / max(1, n + lost))
     d, h, _, _ = reader.clock_pairs(device)
     if d.size:
-        fits, _ = fit_offline(d, h)
+        fits, segment = fit_offline(d, h)
+        cq = clock_quality(d, h, fits, segment)
+        q.drift_change_ppm, q.clock_unexplained_ms = cq.drift_change_ppm, cq.unexplained_ms
+        q.clock_unexplained_at_s, q.clock_noise_ms = cq.unexplained_at_s, cq.noise_ms
         q.clock_segments = len(fits)
         q.clock_residual_p99_ms = max(f.residual_p99_ns for f in fits) / 1e6
         main = max(fits, key=lambda f: f.n)
@@ -201,6 +213,11 @@ def diagnose(path: str | Path, thresholds: Thresholds | None = None) -> Report:
             reasons.append(f"{q.topic}: capture jitter p99 {q.jitter_p99_ms:.2f} ms > {th.max_jitter_p99_ms} ms")
         if q.clock_segments - 1 > th.max_clock_resets:
             reasons.append(f"{q.topic}: device clock reset or jumped {q.clock_segments - 1} time(s)")
+        if is_unexplained(q.clock_unexplained_ms, q.clock_noise_ms, th.max_clock_unexplained_ms):
+            reasons.append(f"{q.topic}: receive delays sit {q.clock_unexplained_ms:.2f} ms above the clock fit "
+                           f"around {q.clock_unexplained_at_s:.0f} s into the clock segment "
+                           f"(> {th.max_clock_unexplained_ms} ms): a structure no clock model explains "
+                           f"(a rate change faster than the fit follows, a small offset step, or a lasting delay)")
         if q.clock_residual_p99_ms > th.max_clock_residual_p99_ms:
             reasons.append(f"{q.topic}: receive delay p99 {q.clock_residual_p99_ms:.1f} ms above the clock fit "
                            f"> {th.max_clock_residual_p99_ms} ms")

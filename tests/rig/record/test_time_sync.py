@@ -16,9 +16,12 @@ SMALL = PhantomConfig(width=160, height=120, cellcount=(6, 6, 2))
 TIMING = {
     "camera": TimingModel(offset_s=12.5, drift_ppm=80.0, latency_s=0.030, jitter_s=0.004, seed=1),
     "ft": TimingModel(offset_s=-3.2, drift_ppm=-100.0, latency_s=0.002, jitter_s=0.001, seed=2),
-    "arm": TimingModel(offset_s=7.0, drift_ppm=100.0, latency_s=0.001, jitter_s=0.002, jitter="halfnormal", seed=3),
-    "regulator": TimingModel(offset_s=1.7, drift_ppm=-60.0, latency_s=0.004, jitter_s=0.003, jitter="uniform",
-                             seed=4),
+    "arm": TimingModel(
+        offset_s=7.0, drift_ppm=100.0, latency_s=0.001, jitter_s=0.002, jitter="halfnormal", seed=3
+    ),
+    "regulator": TimingModel(
+        offset_s=1.7, drift_ppm=-60.0, latency_s=0.004, jitter_s=0.003, jitter="uniform", seed=4
+    ),
 }
 
 
@@ -32,8 +35,12 @@ def synced(tmp_path_factory):
 @pytest.fixture(scope="module")
 def faulty(tmp_path_factory):
     path = tmp_path_factory.mktemp("faulty") / "f.mcap"
-    timing = {"ft": TimingModel(offset_s=2.0, jitter_s=0.001, drop_burst_at_s=3.0, drop_burst_s=0.2, seed=5),
-              "camera": TimingModel(offset_s=5.0, jitter_s=0.002, reset_at_s=4.0, seed=6)}
+    timing = {
+        "ft": TimingModel(offset_s=2.0, jitter_s=0.001, drop_burst_at_s=3.0, drop_burst_s=0.2, seed=5),
+        "camera": TimingModel(offset_s=5.0, jitter_s=0.002, reset_at_s=4.0, seed=6),
+        # a rate swinging by ±600 ppm every 6 s: no fit of a 6 s session can follow it
+        "arm": TimingModel(offset_s=1.0, jitter_s=0.0005, wander_ppm=600.0, wander_period_s=6.0, seed=8),
+    }
     run_poke_session(path, PokeSessionConfig(seconds=6, phantom=SMALL, timing=timing))
     return path
 
@@ -63,7 +70,9 @@ def test_alignment_gives_wrench_at_frame_times_with_provenance(synced):
     path, _ = synced
     reader = SessionReader(path)
     t_frames, _ = reader.frame_times()
-    aligned = reader.align(t_frames, {"wrench": "/ft/wrench", "pressure": "/regulator/pressure"}, max_gap_s=0.05)
+    aligned = reader.align(
+        t_frames, {"wrench": "/ft/wrench", "pressure": "/regulator/pressure"}, max_gap_s=0.05
+    )
     w = aligned.values["wrench"]
     assert w.shape == (t_frames.size, 6)
     assert np.nanmax(w[:, 2]) > 5.0  # the poke is visible at frame times
@@ -91,11 +100,17 @@ def test_doctor_passes_a_clean_session_and_flags_drops_and_a_clock_reset(synced,
     path, _ = synced
     clean = diagnose(path)
     assert clean.verdict == "pass", clean.reasons
+    assert all(q.drift_change_ppm == 0.0 and q.clock_unexplained_ms < 0.5 for q in clean.streams)
+    assert "Δrate ppm" in clean.to_text()
     report = diagnose(faulty)
     assert report.verdict == "fail"
     text = " ".join(report.reasons)
     assert "/ft/wrench: 60 samples lost in 1 gaps" in text
     assert "/camera/color: device clock reset or jumped 1 time(s)" in text
+    assert "/arm/state: receive delays sit" in text and "no clock model explains" in text
+    assert not any(
+        r.startswith(("/ft/wrench: receive delays", "/camera/color: receive delays")) for r in report.reasons
+    )
     assert main(["doctor", str(faulty), "--json"]) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["verdict"] == "fail" and out["streams"]

@@ -71,20 +71,30 @@ def _solve(
         v = np.asarray(res.x)
         if not exact:
             return v
-        over = np.flatnonzero(v[k] * (1 - w) + v[k + 1] * w - r > 1e-3)  # 1 ns
+        excess = v[k] * (1 - w) + v[k + 1] * w - r
+        over = np.flatnonzero(excess > 1e-3)  # above a pair by more than 1 ns
         if over.size == 0:
             return v
-        idx = np.union1d(idx, over)
+        worst = over[_bin_argmin(-excess[over], _bins(x, BIN_S)[over])]  # the worst pair of each bin
+        idx = np.union1d(idx, worst)
     return v
 
 
+def _bin_argmin(values: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """Index of the smallest value in each run of equal ``bins`` (non-decreasing), first one on ties."""
+    starts = np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])
+    lows = np.repeat(np.minimum.reduceat(values, starts), np.diff(np.r_[starts, values.size]))
+    hits = np.flatnonzero(values == lows)
+    return hits[np.r_[True, bins[hits][1:] != bins[hits][:-1]]]
+
+
+def _bins(x: np.ndarray, bin_s: float) -> np.ndarray:
+    return ((x - x[0]) / bin_s).astype(np.int64)
+
+
 def _thin(x: np.ndarray, r: np.ndarray, bin_s: float) -> np.ndarray:
-    """Index of the lowest residual in each bin of ``bin_s`` (the only pairs a short piece can touch)."""
-    b = ((x - x[0]) / bin_s).astype(np.int64)
-    order = np.lexsort((r, b))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = b[order][1:] != b[order][:-1]
-    return np.sort(order[first])
+    """Index of the lowest residual in each bin of ``bin_s`` (the only pairs a short piece is likely to touch)."""
+    return _bin_argmin(r, _bins(x, bin_s))
 
 
 def _merge_sparse(x: np.ndarray, knots: np.ndarray, min_pairs: int) -> np.ndarray:

@@ -1,9 +1,9 @@
 """Read sessions back: streams as arrays, events and phases, and the alignment API for the estimator.
 
 Capture times are recomputed **offline** from the raw (device, host) pairs on ``/clock/<device>``
-(lower-envelope fit per clock segment, see :mod:`rig.record.clockmodel`), so every result is reproducible
-from the file alone. Files that were never closed (a crash) are read by streaming their intact
-records.
+(lower-envelope fit per clock segment, piecewise where the rate wanders, see
+:mod:`rig.record.clockmodel`), so every result is reproducible from the file alone. Files that were
+never closed (a crash) are read by streaming their intact records.
 """
 
 from __future__ import annotations
@@ -255,7 +255,7 @@ class SessionReader:
             provenance[name] = {
                 "topic": topic, "method": "linear", "max_gap_s": max_gap_s,
                 "fits": [f.__dict__ for f in s.fits], "left_index": left, "right_index": right,
-                "n_gaps": int(bad.sum()), "clock": "offline lower-envelope fit of /clock pairs",
+                "n_gaps": int(bad.sum()), "clock": "offline lower-envelope fit of /clock pairs (piecewise where the rate wanders)",
             }
         return Aligned(t, values, columns, provenance)
 

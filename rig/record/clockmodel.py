@@ -42,6 +42,12 @@ class ClockFit:
     :param segment: index of the clock segment (increments at each reset/jump).
     :param knots_device_ns, knots_host_ns: corners of a continuous piecewise-linear fit (empty: one line);
         outside the first and last knot the end pieces are extended.
+
+    >>> f = ClockFit(d0=0, h0=100, drift=0.001, n=3, knots_device_ns=(0, 1000, 2000), knots_host_ns=(100, 1100, 2102))
+    >>> f.to_host(1500), f.to_host(np.array([0, 2000])).tolist()
+    (1601, [100, 2102])
+    >>> round(f.drift_change * 1e6)  # the second piece runs 2000 ppm faster than the first
+    2000
     """
 
     d0: int

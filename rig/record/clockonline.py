@@ -152,3 +152,4 @@ class OnlineClock:
         self.segment += 1
         self.resets += 1
         self.fit = None
+        self._n_at_fit = 0

@@ -72,3 +72,20 @@ def test_burst_after_a_stalled_link_is_not_a_reset():
     mapped, fits, _ = map_offline(dev, host, latency_ns=2_000_000)
     assert len(fits) == 1
     assert np.percentile(np.abs(mapped - true), 99) < 50_000
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bisection_finds_the_optimum_of_the_lower_envelope_programme(seed):
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(seed)
+    x = np.sort(rng.uniform(0, 10e9, 400)).astype(np.int64)  # device ns
+    host = x + round(3e9) + np.round(rng.exponential(2e6, x.size) + x * 50e-6).astype(np.int64)
+    fit = fit_lower_envelope(x, host)
+    # the programme itself: max Σ (a + b·x_i) subject to a + b·x_i ≤ host_i, in offsets from the first pair
+    xs, ys = (x - x[0]) / 1e9, (host - x - (host[0] - x[0])) / 1e3
+    res = linprog([-xs.size, -xs.sum()], A_ub=np.c_[np.ones_like(xs), xs], b_ub=ys, bounds=(None, None))
+    best = -res.fun
+    ours = float(((fit.to_host(x) - x - (host[0] - x[0])) / 1e3).sum())
+    assert ours == pytest.approx(best, abs=1e-3 * xs.size)  # within 1 ns per pair
+    assert np.all(host - fit.to_host(x) >= -1)

@@ -29,7 +29,7 @@ def test_v4l2_ioctl_numbers_match_videodev2_h():
 
 def test_realsense_software_device_is_listed_with_its_modes():
     rs = pytest.importorskip("pyrealsense2")
-    from tests.drivers.test_camera_realsense import SoftwareL515
+    from tests.drivers.camera.test_camera_realsense import SoftwareL515
 
     sw = SoftwareL515(depth=True)
     ctx = rs.context()

@@ -1,4 +1,5 @@
-"""Recording sessions to MCAP: the recorder, message types, image storage, clock models, crash recovery.
+"""Recording sessions to MCAP: the recorder, message types, image storage, clock models, crash recovery,
+and the one tolerant reading path every reader of a torn or damaged file goes through.
 
 Names are imported on first use (PEP 562), so importing the package stays light and
 cannot create import cycles between the bench packages.
@@ -31,6 +32,12 @@ _WHERE = {
     "fit_offline": "rig.record.clockmodel",
     "map_offline": "rig.record.clockmodel",
     "OnlineClock": "rig.record.clockonline",
+    "DAMAGED_EXIT_CODE": "rig.record.damage",
+    "ChannelStats": "rig.record.damage",
+    "ChunkInfo": "rig.record.damage",
+    "DamagedRecord": "rig.record.damage",
+    "FileScan": "rig.record.damage",
+    "NotMcapError": "rig.record.damage",
     "COMPRESSED_SCHEMA": "rig.record.image_codec",
     "IMAGE_SCHEMA": "rig.record.image_codec",
     "EncodedImage": "rig.record.image_codec",
@@ -47,6 +54,8 @@ _WHERE = {
     "marker_path": "rig.record.recover",
     "find_unclosed": "rig.record.recover",
     "recover": "rig.record.recover",
+    "iter_messages": "rig.record.tolerant",
+    "scan": "rig.record.tolerant",
     "PokeSessionConfig": "rig.record.sim_session",
     "SessionSummary": "rig.record.sim_session",
     "run_poke_session": "rig.record.sim_session",

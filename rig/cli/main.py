@@ -9,6 +9,9 @@ Run a simulated session and look at it::
     rig recover crashed.mcap                  # rebuild a file a crash left unclosed
 
 Every subcommand has ``--help``. User errors print one line ``error: ...`` and exit with code 2.
+A damaged or torn session file is not a user error: ``rig inspect`` and ``rig doctor`` name each
+damaged record and exit with code 4 when the file was never closed or some recorded messages could
+not be read; ``rig recover`` keeps every intact chunk and exits 0 once the rebuilt file is verified.
 """
 
 from __future__ import annotations
@@ -89,6 +92,7 @@ def warn_unclosed(directory: Path) -> None:
 
 
 def cmd_doctor(args: argparse.Namespace) -> int:
+    from rig.record.damage import DAMAGED_EXIT_CODE
     from rig.session.doctor import Thresholds, diagnose, save_sidecar
 
     thresholds = Thresholds.from_toml(args.thresholds) if args.thresholds else None
@@ -96,6 +100,8 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     print(json.dumps(report.to_json(), indent=2) if args.json else report.to_text())
     if args.save:
         save_sidecar(report)
+    if report.partial:
+        return DAMAGED_EXIT_CODE
     return 0 if report.verdict == "pass" else 1
 
 
@@ -108,11 +114,12 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    from rig.record.damage import DAMAGED_EXIT_CODE
     from rig.session.inspect import inspect_session
 
-    info = inspect_session(args.file)
+    info = inspect_session(args.file, fast=args.fast)
     print(json.dumps(info.to_json(), indent=2) if args.json else info.to_text())
-    return 0
+    return DAMAGED_EXIT_CODE if info.damaged_or_torn else 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -154,25 +161,37 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("inspect", help="list topics, message counts, rates and duration of a session",
                        description="Summarise a session file: topics, types, message counts, rates, "
-                                   "duration, metadata records and attachments.")
+                                   "duration, metadata records and attachments. Chunk CRCs are checked, and "
+                                   "each damaged or torn record is named on a `damaged:` line (byte range, "
+                                   "time span, topics). Exit code 0; 4 when the file was never closed or some "
+                                   "recorded messages could not be read (torn or damaged); 2 for a file that "
+                                   "is not MCAP.")
     p.add_argument("file", help="an .mcap session file")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--json", action="store_true", help="machine-readable output (with a `damaged` list)")
+    p.add_argument("--fast", action="store_true",
+                   help="skip the chunk CRC check (a damaged chunk that still decompresses goes unseen)")
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("doctor", help="quality report of a session with a pass/fail verdict",
                        description="Per stream: effective rate, capture-time jitter, sequence gaps and lost "
                                    "samples, clock-fit residuals, drift and resets; F/T bias drift between "
-                                   "rest phases; pressure tracking error. Exit code 0 on pass, 1 on fail.")
+                                   "rest phases; pressure tracking error; damaged or torn records. Exit code 0 "
+                                   "on pass, 1 on fail, 4 on fail because the file was never closed or some "
+                                   "recorded messages could not be read (torn or damaged); 2 for a file that "
+                                   "is not MCAP.")
     p.add_argument("file", help="an .mcap session file")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--thresholds", help="TOML file overriding the pass/fail thresholds")
     p.add_argument("--save", action="store_true", help="also write FILE.quality.json (read by `rig sessions`)")
     p.set_defaults(func=cmd_doctor)
 
-    p = sub.add_parser("recover", help="rebuild a session file that a crash left unclosed",
-                       description="Copy every intact (CRC-checked) chunk of an unclosed file into a new "
-                                   "indexed file, verify it, and label it partial with the loss window.")
-    p.add_argument("file", help="the unclosed .mcap file")
+    p = sub.add_parser("recover", help="rebuild a session file that a crash left unclosed or a copy damaged",
+                       description="Copy every intact (CRC-checked) chunk of a torn or damaged file into a new "
+                                   "indexed file, verify it, and label it partial with the loss window. Each "
+                                   "damaged or torn record is reported with its byte range and, where the file "
+                                   "says, its time span and topics. Exit code 0 once the rebuilt file is "
+                                   "verified; 2 for a file that is not MCAP or holds nothing intact.")
+    p.add_argument("file", help="the unclosed or damaged .mcap file")
     p.add_argument("--out", type=out_file, help="output path (default: FILE.recovered.mcap)")
     p.set_defaults(func=cmd_recover)
 

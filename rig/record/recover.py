@@ -10,24 +10,31 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from rig.errors import UserError
+from rig.record.damage import DamagedRecord, FileScan
+from rig.record.mcap_records import MAGIC
+from rig.record.tolerant import scan
 
 MARKER_SUFFIX = ".recording"
-MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclass(frozen=True)
 class RecoveryReport:
-    """What ``rig recover`` saved."""
+    """What ``rig recover`` saved, and what it could not.
+
+    :param loss_window_ns: (start, end) log times (UTC ns) between which messages may be missing.
+    :param loss_bound: ``file`` when the file itself bounds that window, ``mtime`` when only the
+        file's modification time (plus one flush interval) bounds its end.
+    :param damaged: every torn or damaged record skipped, with its byte range, span and topics.
+    :param missing_per_topic: messages the file's statistics announce that no intact chunk holds.
+    """
 
     source: Path
     output: Path
@@ -36,13 +43,27 @@ class RecoveryReport:
     last_intact_ns: int
     loss_window_ns: tuple[int, int]
     stopped_because: str
+    damaged: tuple[DamagedRecord, ...] = ()
+    loss_bound: str = "file"
+    missing_per_topic: dict[str, int] = field(default_factory=dict)
+    lost_records: int = 0
 
     def to_text(self) -> str:
         lo, hi = self.loss_window_ns
-        return (f"recovered {self.messages} messages on {len(self.per_topic)} topics → {self.output}\n"
-                f"  source ended: {self.stopped_because}\n"
-                f"  loss window: messages logged after {lo} ns (UTC) up to at most {hi} ns "
-                f"({(hi - lo) / 1e9:.2f} s) may be missing")
+        lines = [f"recovered {self.messages} messages on {len(self.per_topic)} topics → {self.output}",
+                 f"  source ended: {self.stopped_because}"]
+        lines += [f"  {d.describe()}" for d in self.damaged]
+        if self.missing_per_topic:
+            lines.append("  the file's statistics count messages no intact chunk holds: "
+                         + ", ".join(f"{t} {n}" for t, n in sorted(self.missing_per_topic.items())))
+        if self.lost_records == 0 and lo == hi:
+            lines.append("  nothing lost: every recorded message was intact")
+        else:
+            bound = ("bounded by what the file holds" if self.loss_bound == "file"
+                     else "the file's mtime is the only bound of its end")
+            lines.append(f"  loss window: messages logged between {lo} ns and {hi} ns (UTC) "
+                         f"({(hi - lo) / 1e9:.2f} s) may be missing; {bound}")
+        return "\n".join(lines)
 
 
 def is_closed(path: str | Path) -> bool:
@@ -99,63 +120,87 @@ def _alive(pid: int) -> bool:
 
 
 def recover(source: str | Path, output: str | Path | None = None) -> RecoveryReport:
-    """Copy every intact record of ``source`` into ``output`` (default ``<name>.recovered.mcap``)."""
+    """Copy every intact record of ``source`` into ``output`` (default ``<name>.recovered.mcap``).
+
+    Reads through the tolerant path (:func:`rig.record.tolerant.scan`): a torn or damaged record
+    never stops it; each one is reported. Raises :class:`UserError` only for a missing path, a file
+    that is not MCAP, or one with nothing intact in it.
+    """
     src = Path(source)
     if not src.exists():
         raise UserError(f"{src}: no such file")
     out = Path(output) if output is not None else src.with_name(src.stem + ".recovered.mcap")
     if out.resolve() == src.resolve():
         raise UserError(f"{out}: the output must differ from the source")
-    with open(src, "rb") as f:
-        head = f.read(len(MAGIC))
-    if head != MAGIC:
-        raise UserError(f"{src}: not an MCAP file (no magic bytes); nothing to recover")
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
     messages: list[Message] = []
-    metadata: list[Metadata] = []
-    attachments: list[Attachment] = []
-    stopped = "clean end of file"
-    with open(src, "rb") as f:
-        try:
-            for record in StreamReader(f, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    messages.append(record)
-                elif isinstance(record, Metadata):
-                    metadata.append(record)
-                elif isinstance(record, Attachment):
-                    attachments.append(record)
-        except (McapError, EOFError, ValueError, AssertionError, OSError) as exc:
-            stopped = f"torn record after the last intact chunk ({type(exc).__name__})"
-    if not messages and not metadata:
-        raise UserError(f"{src}: no intact chunk found; nothing could be recovered")
+    found = scan(src, on_message=lambda m, _: messages.append(m))
+    if not messages and not found.metadata:
+        what = "; ".join(d.describe() for d in found.damaged[:2]) or "no records after the header"
+        raise UserError(f"{src}: nothing intact to recover ({what})")
+    channels = dict(found.channels)
+    for cid in {m.channel_id for m in messages} - channels.keys():  # its definition was in a lost record
+        channels[cid] = Channel(id=cid, topic=f"/unknown/channel_{cid}", message_encoding="", schema_id=0,
+                                metadata={"recovered": "channel definition lost"})
     per_topic: dict[str, int] = {}
     for m in messages:
-        topic = channels[m.channel_id].topic if m.channel_id in channels else "?"
+        topic = channels[m.channel_id].topic
         per_topic[topic] = per_topic.get(topic, 0) + 1
-    last = max((m.log_time for m in messages), default=0)
-    flush_s = 1.0
-    for rec in metadata:
-        if rec.name == "time_anchor":
-            flush_s = float(rec.metadata.get("flush_interval_s", flush_s))
-    loss_end = max(last, int(src.stat().st_mtime_ns + flush_s * 1e9))
-    _write(out, schemas, channels, messages, metadata, attachments, {
+    last = found.last_intact_ns
+    lo, hi, bound = _loss_window(src, found, last)
+    stopped = _how_it_ended(found)
+    lost = [d for d in found.damaged if d.loses_messages]
+    _write(out, found.schemas, channels, messages, list(found.metadata), list(found.attachments), {
         "partial": "true",
         "source": src.name,
         "stopped_because": stopped,
         "messages_recovered": str(len(messages)),
         "last_intact_log_ns": str(last),
-        "loss_window_start_ns": str(last),
-        "loss_window_end_ns": str(loss_end),
+        "loss_window_start_ns": str(lo),
+        "loss_window_end_ns": str(hi),
+        "loss_window_bound": bound,
         "per_topic": json.dumps(per_topic, sort_keys=True),
+        "damaged": json.dumps([d.to_json() for d in found.damaged]),
+        "missing_per_topic": json.dumps(found.missing_per_topic(), sort_keys=True),
     })
     _verify(out, len(messages))
     return RecoveryReport(source=src, output=out, messages=len(messages), per_topic=per_topic, last_intact_ns=last,
-                          loss_window_ns=(last, loss_end), stopped_because=stopped)
+                          loss_window_ns=(lo, hi), stopped_because=stopped, damaged=found.damaged,
+                          loss_bound=bound, missing_per_topic=found.missing_per_topic(), lost_records=len(lost))
+
+
+def _how_it_ended(found: FileScan) -> str:
+    if found.closed:
+        return "closed cleanly (footer intact)"
+    torn = [d for d in found.damaged if d.torn]
+    if torn:
+        return f"torn {torn[-1].what} at bytes {torn[-1].start_byte}–{torn[-1].end_byte} (the file ends inside it)"
+    return f"never closed: the file ends after a whole record, at byte {found.size_bytes}"
+
+
+def _loss_window(src: Path, found: FileScan, last: int) -> tuple[int, int, str]:
+    """(start, end, bound) of the log times (UTC ns) whose messages may be missing.
+
+    A closed file is bounded by what it holds: the damaged records' own spans (from the summary,
+    their message indexes or their headers) or else the intact chunks around them. An unclosed
+    file may have lost anything logged after its last intact message, up to when it was last
+    written: there only the file's mtime (plus one flush interval) bounds the end.
+    """
+    lost = [d for d in found.damaged if d.loses_messages]
+    if found.closed:
+        if not lost:
+            return last, last, "file"
+        first = min((s.first_ns for s in found.stats.values()), default=last)
+        lo = min(d.start_ns if d.start_ns is not None else first for d in lost)
+        hi = max(d.end_ns if d.end_ns is not None else last for d in lost)
+        return lo, max(lo, hi), "file"
+    flush_s = 1.0
+    for rec in found.metadata:
+        if rec.name == "time_anchor":
+            try:
+                flush_s = float(rec.metadata.get("flush_interval_s", flush_s))
+            except ValueError:
+                pass
+    return last, max(last, int(src.stat().st_mtime_ns + flush_s * 1e9)), "mtime"
 
 
 def _write(out: Path, schemas: dict[int, Schema], channels: dict[int, Channel], messages: list[Message],

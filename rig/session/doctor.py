@@ -95,6 +95,8 @@ class Report:
     pressure_rms_bar: float | None = None
     partial: bool = False
     thresholds: dict[str, Any] = field(default_factory=dict)
+    damaged: list[dict[str, Any]] = field(default_factory=list)
+
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -229,11 +231,12 @@ def diagnose(path: str | Path, thresholds: Thresholds | None = None) -> Report:
     if rms is not None and rms > th.max_pressure_rms_bar:
         reasons.append(f"/regulator/pressure: tracking RMS error {rms * 1000:.1f} mbar "
                        f"> {th.max_pressure_rms_bar * 1000:.0f} mbar")
-    if reader.partial:
+    reasons += [f"damaged: {d.describe()}" for d in reader.damaged if d.loses_messages]
+    if not reader.closed:
         reasons.append("file was not closed: run `rig recover` first")
     return Report(path=str(path), verdict="fail" if reasons else "pass", reasons=reasons or ["all checks passed"],
                   streams=streams, ft_bias_drift_n=bias, pressure_rms_bar=rms, partial=reader.partial,
-                  thresholds=asdict(th))
+                  thresholds=asdict(th), damaged=[d.to_json() for d in reader.damaged])
 
 
 def save_sidecar(report: Report) -> Path:

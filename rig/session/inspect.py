@@ -1,17 +1,19 @@
-"""Summarise a session file: topics, types, message counts, rates, duration, metadata."""
+"""Summarise a session file: topics, types, message counts, rates, duration, metadata, and damage.
+
+Reads through the tolerant path (:func:`rig.record.tolerant.scan`), so a torn or damaged file is
+summarised from its intact records and every skipped record is named. Chunk CRCs are checked by
+default; ``fast=True`` skips that check (a damaged chunk that still decompresses then goes unseen).
+"""
 
 from __future__ import annotations
 
-import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-
 from rig.errors import UserError
-from rig.record.recover import is_closed
+from rig.record.damage import DamagedRecord
+from rig.record.tolerant import scan
 
 
 @dataclass(frozen=True)
@@ -32,7 +34,12 @@ class TopicSummary:
 
 @dataclass(frozen=True)
 class SessionInfo:
-    """What ``rig inspect`` reports."""
+    """What ``rig inspect`` reports.
+
+    :param partial: the file was never closed (no intact footer).
+    :param damaged: each torn or damaged record skipped (byte range, time span, topics, cause).
+    :param crcs_checked: chunk CRCs were verified (not with ``--fast``).
+    """
 
     path: Path
     size_bytes: int
@@ -42,10 +49,22 @@ class SessionInfo:
     metadata: dict[str, dict[str, str]]
     attachments: list[str]
     partial: bool = False
+    damaged: tuple[DamagedRecord, ...] = field(default=())
+    crcs_checked: bool = True
 
     @property
     def duration_s(self) -> float:
         return max(0, self.end_ns - self.start_ns) / 1e9
+
+    @property
+    def loses_messages(self) -> bool:
+        """Some recorded messages could not be read (a damaged or torn data record)."""
+        return any(d.loses_messages for d in self.damaged)
+
+    @property
+    def damaged_or_torn(self) -> bool:
+        """Never closed, or some recorded messages could not be read: ``rig inspect`` exits 4."""
+        return self.partial or self.loses_messages
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -61,12 +80,15 @@ class SessionInfo:
             "metadata": self.metadata,
             "attachments": self.attachments,
             "partial": self.partial,
+            "crcs_checked": self.crcs_checked,
+            "damaged": [d.to_json() for d in self.damaged],
         }
 
     def to_text(self) -> str:
         lines = [f"{self.path}  {self.size_bytes / 1e6:.1f} MB  duration {self.duration_s:.2f} s"]
         if self.partial:
             lines.append(f"  UNCLOSED FILE: showing its intact chunks; rebuild it with `rig recover {self.path}`")
+        lines += [f"  damaged: {d.describe()}" for d in self.damaged]
         width = max([len(t.topic) for t in self.topics] + [5])
         lines.append(f"  {'topic':<{width}}  {'messages':>8}  {'rate Hz':>8}  type")
         for t in self.topics:
@@ -78,95 +100,25 @@ class SessionInfo:
         return "\n".join(lines)
 
 
-def inspect_session(path: str | Path) -> SessionInfo:
-    """Read ``path`` and summarise it; a missing or corrupt file raises :class:`UserError`."""
+def inspect_session(path: str | Path, *, fast: bool = False) -> SessionInfo:
+    """Summarise ``path``; a missing file, a non-MCAP file or one with nothing intact raises :class:`UserError`."""
     p = Path(path)
-    if not p.exists():
-        raise UserError(f"{p}: no such file")
-    if p.is_dir():
-        raise UserError(f"{p}: is a directory, expected an .mcap file")
-    try:
-        if not is_closed(p):
-            return _read_unclosed(p)
-        with open(p, "rb") as f:
-            return _read(p, f)
-    except (McapError, struct.error, ValueError, EOFError, OSError, KeyError, AssertionError) as exc:
-        raise UserError(f"{p}: not a readable MCAP file ({_reason(exc)}); if a recording was "
-                        f"interrupted, try `rig recover {p}`") from None
-
-
-def _read(p: Path, f: Any) -> SessionInfo:
-    reader = make_reader(f)
-    summary = reader.get_summary()
-    counts: dict[int, int] = {}
-    first: dict[int, int] = {}
-    last: dict[int, int] = {}
-    channels: dict[int, Any] = {}
-    schemas: dict[int, Any] = {}
-    for schema, channel, message in reader.iter_messages(log_time_order=False):
-        cid = channel.id
-        channels[cid] = channel
-        if schema is not None:
-            schemas[cid] = schema
-        counts[cid] = counts.get(cid, 0) + 1
-        t = message.log_time
-        first[cid] = min(first.get(cid, t), t)
-        last[cid] = max(last.get(cid, t), t)
-    if summary is not None:
-        for cid, channel in summary.channels.items():
-            channels.setdefault(cid, channel)
-            if channel.schema_id in summary.schemas:
-                schemas.setdefault(cid, summary.schemas[channel.schema_id])
-    topics = [
-        TopicSummary(topic=ch.topic, schema=schemas[cid].name if cid in schemas else "?",
-                     count=counts.get(cid, 0), first_ns=first.get(cid, 0), last_ns=last.get(cid, 0))
-        for cid, ch in sorted(channels.items(), key=lambda kv: kv[1].topic)
-    ]
-    metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    attachments = [a.name for a in reader.iter_attachments()]
-    start = min(first.values()) if first else 0
-    end = max(last.values()) if last else 0
-    return SessionInfo(path=p, size_bytes=p.stat().st_size, start_ns=start, end_ns=end, topics=topics,
-                       metadata=metadata, attachments=attachments)
-
-
-def _reason(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
-
-
-def _read_unclosed(p: Path) -> SessionInfo:
-    """Summarise the intact records of a file that was never finished."""
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
-    schemas: dict[int, str] = {}
-    channels: dict[int, Channel] = {}
-    counts: dict[int, int] = {}
-    first: dict[int, int] = {}
-    last: dict[int, int] = {}
-    metadata: dict[str, dict[str, str]] = {}
-    with open(p, "rb") as f:
-        try:
-            for record in StreamReader(f, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Message):
-                    cid, t = record.channel_id, record.log_time
-                    counts[cid] = counts.get(cid, 0) + 1
-                    first[cid] = min(first.get(cid, t), t)
-                    last[cid] = max(last.get(cid, t), t)
-        except (McapError, struct.error, ValueError, EOFError, AssertionError):
-            pass  # the torn tail of a crashed recording
-    if not channels and not metadata:
-        raise UserError(f"{p}: not a readable MCAP file (no intact records)")
-    topics = [TopicSummary(topic=ch.topic, schema=schemas.get(ch.schema_id, "?"), count=counts.get(cid, 0),
-                           first_ns=first.get(cid, 0), last_ns=last.get(cid, 0))
-              for cid, ch in sorted(channels.items(), key=lambda kv: kv[1].topic)]
-    return SessionInfo(path=p, size_bytes=p.stat().st_size, start_ns=min(first.values(), default=0),
-                       end_ns=max(last.values(), default=0), topics=topics, metadata=metadata, attachments=[],
-                       partial=True)
+    found = scan(p, check_crcs=not fast)
+    if found.header is None and not found.channels and not found.stats and not found.metadata:
+        why = found.damaged[0].describe() if found.damaged else "no records after the magic"
+        raise UserError(f"{p}: not a readable MCAP file (nothing intact: {why}); if a recording was "
+                        f"interrupted, try `rig recover {p}`")
+    cids = sorted(set(found.channels) | set(found.stats), key=found.topic)
+    topics = []
+    for cid in cids:
+        schema = found.schema_of(cid)
+        st = found.stats.get(cid)
+        topics.append(TopicSummary(topic=found.topic(cid), schema=schema.name if schema is not None else "?",
+                                   count=st.count if st else 0, first_ns=st.first_ns if st else 0,
+                                   last_ns=st.last_ns if st else 0))
+    firsts = [s.first_ns for s in found.stats.values()]
+    return SessionInfo(path=p, size_bytes=found.size_bytes, start_ns=min(firsts, default=0),
+                       end_ns=found.last_intact_ns, topics=topics,
+                       metadata={m.name: dict(m.metadata) for m in found.metadata},
+                       attachments=[a.name for a in found.attachments], partial=not found.closed,
+                       damaged=found.damaged, crcs_checked=found.crcs_checked)

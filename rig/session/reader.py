@@ -2,25 +2,26 @@
 
 Capture times are recomputed **offline** from the raw (device, host) pairs on ``/clock/<device>``
 (lower-envelope fit per clock segment, piecewise where the rate wanders, see
-:mod:`rig.record.clockmodel`), so every result is reproducible from the file alone. Files that were
-never closed (a crash) are read by streaming their intact records.
+:mod:`rig.record.clockmodel`), so every result is reproducible from the file alone. Every file is
+read through the tolerant path (:mod:`rig.record.tolerant`): a torn or damaged record is skipped,
+and :attr:`SessionReader.damaged` names it.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from rig.errors import UserError
 from rig.record.clockmodel import ClockFit, map_offline
+from rig.record.damage import DamagedRecord, FileScan
+from rig.record.tolerant import iter_messages, scan
 
 #: columns extracted from each message type
 COLUMNS: dict[str, tuple[str, ...]] = {
@@ -98,57 +99,71 @@ class SessionReader:
     :param path: the .mcap file.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, check_crcs: bool = True):
         self.path = Path(path)
         if not self.path.exists():
             raise UserError(f"{self.path}: no such file")
-        self.partial = False
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
         self._raw: dict[str, list[tuple[int, int, Any, str]]] = {}
-        self._load()
+        self._decoders: dict[int, Any] = {}
+        self._scan = self._load(check_crcs)
+        #: what the tolerant reader skipped: torn or damaged records, with spans and topics
+        self.damaged: tuple[DamagedRecord, ...] = self._scan.damaged
+        #: False when the file was never closed (no intact footer)
+        self.closed = self._scan.closed
+        #: True when the file was never closed or some of its messages could not be read
+        self.partial = not self._scan.closed or self._scan.loses_messages
 
     # ------------------------------------------------------------------ loading
-    def _messages(self, topics: list[str] | None = None) -> Iterator[tuple[Any, Any, Any, Any]]:
-        f = open(self.path, "rb")  # noqa: SIM115 - closed in finally
+    def _decode(self, schema: Any, channel: Any, message: Any) -> Any:
+        """The decoded ROS 2 message, or None when there is no decoder or the bytes do not decode."""
+        decoder = self._decoders.get(channel.id)
+        if decoder is None:
+            decoder = self._decoders[channel.id] = DecoderFactory().decoder_for(channel.message_encoding, schema)
+        if decoder is None:
+            return None
         try:
-            try:
-                reader = make_reader(f, decoder_factories=[DecoderFactory()])
-                reader.get_summary()
-                summary_ok = reader.get_summary() is not None
-            except (McapError, ValueError, EOFError, OSError, AssertionError):
-                summary_ok = False
-            if not summary_ok:
-                self.partial = True
-                f.seek(0)
-                reader = NonSeekingReader(f, decoder_factories=[DecoderFactory()])
-            try:
-                yield from reader.iter_decoded_messages(topics=topics, log_time_order=False)
-            except (McapError, EOFError, ValueError, AssertionError):
-                self.partial = True  # a torn chunk at the end of a crashed file
-        finally:
-            f.close()
+            return decoder(message.data)
+        except Exception:  # noqa: BLE001 - a CRC-checked chunk whose message still does not decode
+            return None
 
-    def _load(self) -> None:
-        try:
-            for schema, channel, message, decoded in self._messages():
-                if channel.topic.endswith("/color") or channel.topic.endswith("/compressed"):
-                    self._raw.setdefault(channel.topic, [])
-                    self._raw[channel.topic].append((message.log_time, message.sequence, None, schema.name))
-                    continue
-                self._raw.setdefault(channel.topic, []).append(
-                    (message.log_time, message.sequence, decoded, schema.name))
-            with open(self.path, "rb") as f:
-                try:
-                    reader = make_reader(f)
-                    self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-                    self.attachments = {a.name: a.data for a in reader.iter_attachments()}
-                except (McapError, ValueError, EOFError, AssertionError):
-                    self.partial = True
-                    f.seek(0)
-                    self.metadata, self.attachments = _stream_records(f)
-        except (McapError, OSError) as exc:
-            raise UserError(f"{self.path}: not a readable MCAP file ({exc})") from None
+    def _messages(self, topics: list[str] | None = None) -> Iterator[tuple[Any, Any, Any, Any]]:
+        """(schema, channel, message, decoded) of the intact messages on ``topics``, in file order."""
+        for schema, channel, message in iter_messages(self.path, self._scan, topics=topics):
+            if channel is None:
+                continue
+            decoded = self._decode(schema, channel, message)
+            if decoded is not None:
+                yield schema, channel, message, decoded
+
+    def _load(self, check_crcs: bool) -> FileScan:
+        kept: list[tuple[Any, bool]] = []
+
+        def keep(message: Any, channel: Any) -> None:  # images: times only, their pixels stay on disk
+            image = channel is not None and channel.topic.endswith(("/color", "/compressed"))
+            kept.append((replace(message, data=b"") if image else message, image))
+
+        found = scan(self.path, check_crcs=check_crcs, on_message=keep)
+        if not found.channels and not found.metadata:
+            why = found.damaged[0].describe() if found.damaged else "no records after the magic"
+            raise UserError(f"{self.path}: not a readable MCAP file (nothing intact: {why})")
+        for message, image in kept:
+            channel = found.channels.get(message.channel_id)
+            if channel is None:
+                continue
+            schema = found.schema_of(message.channel_id)
+            name = schema.name if schema is not None else ""
+            rows = self._raw.setdefault(channel.topic, [])
+            if image or channel.topic.endswith(("/color", "/compressed")):
+                rows.append((message.log_time, message.sequence, None, name))
+                continue
+            decoded = self._decode(schema, channel, message)
+            if decoded is not None:
+                rows.append((message.log_time, message.sequence, decoded, name))
+        self.metadata = {m.name: dict(m.metadata) for m in found.metadata}
+        self.attachments = {a.name: a.data for a in found.attachments}
+        return found
 
     # ------------------------------------------------------------------ queries
     @property
@@ -258,23 +273,6 @@ class SessionReader:
                 "n_gaps": int(bad.sum()), "clock": "offline lower-envelope fit of /clock pairs (piecewise where the rate wanders)",
             }
         return Aligned(t, values, columns, provenance)
-
-
-def _stream_records(f: Any) -> tuple[dict[str, dict[str, str]], dict[str, bytes]]:
-    from mcap.records import Attachment, Metadata
-    from mcap.stream_reader import StreamReader
-
-    meta: dict[str, dict[str, str]] = {}
-    att: dict[str, bytes] = {}
-    try:
-        for record in StreamReader(f, skip_magic=False).records:
-            if isinstance(record, Metadata):
-                meta[record.name] = dict(record.metadata)
-            elif isinstance(record, Attachment):
-                att[record.name] = record.data
-    except (McapError, EOFError, ValueError, AssertionError):
-        pass
-    return meta, att
 
 
 def load_json(record: dict[str, str], key: str, default: Any = None) -> Any:

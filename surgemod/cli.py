@@ -9,7 +9,9 @@ Example (a recorded session with a natural-motion phase, then pokes):
 Subcommands live in a registry: a new one (e.g. `surgemod evaluate`) is a `Subcommand` passed to
 `register`, in this file or in a module listed in `EXTRA_SUBCOMMAND_MODULES`. User errors
 (EstimatorError, unreadable files, bad arguments) print one line ``error: ...`` on stderr and
-return exit code 2, with no traceback.
+return exit code 2, with no traceback. A session whose damaged or torn records held frames or
+events is refused with one line naming the damage and exit code 4 (``--allow-damaged`` reads the
+intact part).
 """
 
 from __future__ import annotations
@@ -88,6 +90,12 @@ def _add_input_arguments(p: argparse.ArgumentParser, *, default_segment: str) ->
     p.add_argument("input", help="a recorded session (.mcap) or a video file OpenCV can read")
     p.add_argument("--topic", help="camera topic (default /camera/color, then /camera/color/compressed)")
     p.add_argument(
+        "--allow-damaged",
+        action="store_true",
+        help="read the intact part of a session whose damaged or torn records held frames or events "
+        "(default: refuse it with exit code 4)",
+    )
+    p.add_argument(
         "--segment",
         default=default_segment,
         help="phase span of a session, PHASE or FIRST:LAST (e.g. natural, rest:release); a phase runs to the "
@@ -159,7 +167,9 @@ def _load_input(a: argparse.Namespace, *, auto_phase: str | None = None):
     """Load the clip and apply --segment / --start-s / --end-s."""
     from surgemod.clip import load_clip
 
-    clip = load_clip(a.input, topic=a.topic)
+    clip = load_clip(a.input, topic=a.topic, allow_damaged=getattr(a, "allow_damaged", False))
+    for line in clip.damaged:
+        print(f"warning: {a.input}: reading the intact part; damaged: {line}", file=sys.stderr)
     seg = a.segment
     if seg == "auto":
         has = auto_phase is not None and any(
@@ -395,7 +405,11 @@ def build_parser() -> argparse.ArgumentParser:
     for mod in EXTRA_SUBCOMMAND_MODULES:
         importlib.import_module(mod)
     parser = _Parser(
-        prog="surgemod", description="SurgeMOD: vision-based force estimation from image-space modes."
+        prog="surgemod",
+        description="SurgeMOD: vision-based force estimation from image-space modes.",
+        epilog="exit codes: 0 done; 2 bad input or arguments (one line 'error: ...'); 4 the session is "
+        "damaged or torn where frames or events were recorded (one line naming it; --allow-damaged reads "
+        "the intact part, `rig recover` rebuilds the file)",
     )
     parser.add_argument("--version", action="version", version=f"surgemod {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
@@ -419,7 +433,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(args._run(args))
     except EstimatorError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return int(getattr(exc, "exit_code", 2))
     except OSError as exc:  # unreadable input, unwritable output
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -43,6 +43,7 @@ class Clip:
     :param source: where the clip came from (for messages).
     :param events: phase events inside the clip, if it came from a session.
     :param source_start: index of frame 0 in the lazy source (set by `slice`).
+    :param damaged: one line per damaged record of the source session read anyway (``allow_damaged``).
     """
 
     frames: np.ndarray | FrameSource
@@ -52,6 +53,7 @@ class Clip:
     source: str = "<array>"
     events: tuple[PhaseEvent, ...] = field(default=())
     source_start: int = 0
+    damaged: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_ns)
@@ -122,7 +124,12 @@ class Clip:
         events = tuple(e for e in self.events if t[0] <= e.t_ns <= t[-1])
         if isinstance(self.frames, np.ndarray):
             return Clip(
-                frames=self.frames[start:stop], t_ns=t, fps=self.fps, source=self.source, events=events
+                frames=self.frames[start:stop],
+                t_ns=t,
+                fps=self.fps,
+                source=self.source,
+                events=events,
+                damaged=self.damaged,
             )
         return Clip(
             frames=self.frames,
@@ -132,6 +139,7 @@ class Clip:
             source=self.source,
             events=events,
             source_start=self.source_start + start,
+            damaged=self.damaged,
         )
 
     def select_time(self, start_s: float | None = None, end_s: float | None = None) -> Clip:
@@ -214,9 +222,13 @@ def load_video(path: str | Path, *, fps: float | None = None) -> Clip:
     return Clip(frames=frames, t_ns=t, fps=rate, frame_hw=(h, w), source=str(path))
 
 
-def load_session(path: str | Path, *, topic: str | None = None) -> Clip:
-    """Open the camera stream of an MCAP session lazily (see surgemod.session for the topics read)."""
-    index = read_session_index(path, topic=topic)
+def load_session(path: str | Path, *, topic: str | None = None, allow_damaged: bool = False) -> Clip:
+    """Open the camera stream of an MCAP session lazily (see surgemod.session for the topics read).
+
+    A session whose damaged records held frames or events raises DamagedSessionError unless
+    ``allow_damaged`` (then the clip holds the intact frames and names the damage in ``damaged``).
+    """
+    index = read_session_index(path, topic=topic, allow_damaged=allow_damaged)
     t = index.t_ns
     if len(t) > 1:
         rate = (len(t) - 1) / ((t[-1] - t[0]) / 1e9)
@@ -229,14 +241,15 @@ def load_session(path: str | Path, *, topic: str | None = None) -> Clip:
         frame_hw=index.frame_hw,
         source=str(path),
         events=index.events,
+        damaged=index.damaged,
     )
 
 
-def load_clip(path: str | Path, *, topic: str | None = None) -> Clip:
+def load_clip(path: str | Path, *, topic: str | None = None, allow_damaged: bool = False) -> Clip:
     """Load an `.mcap` session or any video file OpenCV reads, chosen by the file extension."""
     path = Path(path)
     if not path.exists():
         raise InputFileError(path, "no such file")
     if path.suffix.lower() == ".mcap":
-        return load_session(path, topic=topic)
+        return load_session(path, topic=topic, allow_damaged=allow_damaged)
     return load_video(path)

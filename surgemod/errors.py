@@ -80,3 +80,21 @@ class ConfigError(EstimatorError):
 
 class ModesFileError(EstimatorError):
     """A modes file that is missing fields or does not fit the clip."""
+
+
+class DamagedSessionError(InputFileError):
+    """A session whose damaged or torn records held frames or events; the CLI exits with code 4.
+
+    :param damaged: one line per such record (byte range, time span, topics, cause).
+    """
+
+    exit_code = 4
+
+    def __init__(self, path: Path | str, damaged: Iterable[str]) -> None:
+        self.damaged = list(damaged)
+        more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
+        super().__init__(
+            path,
+            f"damaged: {self.damaged[0]}{more}; pass --allow-damaged to read the intact "
+            "part, or rebuild the file with `rig recover`",
+        )

@@ -20,9 +20,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from surgemod.errors import InputFileError, NoCameraTopicError
+from rig.record.damage import FileScan
+from surgemod.errors import DamagedSessionError, InputFileError, NoCameraTopicError
 
-__all__ = ["PhaseEvent", "SessionIndex", "read_session_index", "CAMERA_TOPICS", "EVENTS_TOPIC", "PHASES"]
+__all__ = [
+    "PhaseEvent",
+    "SessionIndex",
+    "read_session_index",
+    "read_topics",
+    "CAMERA_TOPICS",
+    "EVENTS_TOPIC",
+    "PHASES",
+]
 
 #: Camera topics tried in order, with the schema each must carry.
 CAMERA_TOPICS: tuple[tuple[str, str], ...] = (
@@ -49,36 +58,84 @@ class PhaseEvent:
     detail: str
 
 
-def _read_ros2(path: Path, topics: list[str], start_time: int | None = None, end_time: int | None = None):
-    """read_ros2_messages, imported here because mcap_ros2.reader warns on import."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        from mcap_ros2.reader import read_ros2_messages
-    return read_ros2_messages(str(path), topics=topics, start_time=start_time, end_time=end_time)
-
-
-def _topics(path: Path) -> dict[str, str]:
-    """Topic -> schema name, from the summary (or a scan when the file has no summary)."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+def _scan(path: Path) -> FileScan:
+    """The tolerant scan of a session (CRC-checked), with a non-MCAP file as an InputFileError."""
+    from rig.errors import UserError
+    from rig.record.tolerant import scan
 
     try:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            if summary is not None and summary.channels:
-                return {
-                    ch.topic: (summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "")
-                    for ch in summary.channels.values()
-                }
-            out: dict[str, str] = {}
-            for schema, channel, _ in reader.iter_messages():
-                out[channel.topic] = schema.name if schema else ""
-            return out
-    except (McapError, OSError, ValueError) as exc:
-        raise InputFileError(path, f"not a readable MCAP file ({exc})") from exc
+        found = scan(path)
+    except UserError as exc:
+        raise InputFileError(path, f"not a readable MCAP file ({getattr(exc, 'why', exc)})") from None
+    if found.header is None and not found.channels:
+        why = found.damaged[0].describe() if found.damaged else "no records after the magic"
+        raise InputFileError(path, f"not a readable MCAP file (nothing intact: {why})")
+    return found
+
+
+def _decoded(
+    path: Path,
+    found: FileScan,
+    topic: str,
+    *,
+    starting_at: int | None = None,
+    ending_before: int | None = None,
+) -> Iterator[tuple[Any, Any]]:
+    """(mcap message, decoded ROS 2 message) of the intact messages on ``topic``, in file order."""
+    from mcap_ros2.decoder import DecoderFactory
+
+    from rig.record.tolerant import iter_messages
+
+    decoder = None
+    for schema, channel, message in iter_messages(
+        path, found, topics=[topic], starting_at=starting_at, ending_before=ending_before
+    ):
+        if decoder is None:
+            decoder = DecoderFactory().decoder_for(channel.message_encoding, schema)
+            if decoder is None:
+                raise InputFileError(
+                    path, f"{topic}: no ROS 2 decoder for encoding {channel.message_encoding!r}"
+                )
+        yield message, decoder(message.data)
+
+
+def _damage_check(path: Path, found: FileScan, topics: list[str], *, allow_damaged: bool) -> tuple[str, ...]:
+    """Refuse a file whose damaged or torn records held messages on ``topics`` (or on unknown topics).
+
+    Returns the one-line descriptions of that damage when ``allow_damaged`` (the intact part is read).
+    """
+    hit = [d for d in found.damaged if d.loses_messages and (not d.topics or set(d.topics) & set(topics))]
+    if hit and not allow_damaged:
+        raise DamagedSessionError(path, [d.describe() for d in hit])
+    return tuple(d.describe() for d in hit)
+
+
+def read_topics(
+    path: str | Path, topics: list[str], *, allow_damaged: bool = False
+) -> Iterator[tuple[str, Any]]:
+    """(topic, decoded ROS 2 message) of every intact message on ``topics``, in file order.
+
+    The same tolerant read and the same refusal as :func:`read_session_index`: a damaged or torn
+    record that held messages on ``topics`` raises :class:`DamagedSessionError` unless ``allow_damaged``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(path, "no such session file")
+    found = _scan(path)
+    _damage_check(path, found, topics, allow_damaged=allow_damaged)
+    for topic in topics:
+        if topic in _topics(found):
+            for _, msg in _decoded(path, found, topic):
+                yield topic, msg
+
+
+def _topics(found: FileScan) -> dict[str, str]:
+    """Topic -> schema name of every channel the file defines."""
+    out: dict[str, str] = {}
+    for cid, ch in found.channels.items():
+        schema = found.schema_of(cid)
+        out[ch.topic] = schema.name if schema is not None else ""
+    return out
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -129,6 +186,9 @@ class SessionIndex:
 
     :param t_ns: ndarray, shape (T,), int64: capture times in ascending order.
     :param log_ns: ndarray, shape (T,), int64: MCAP log_time of each frame (for ranged reads).
+    :param layout: the tolerant reader's scan of the file: the intact chunks frames are read from.
+    :param damaged: one line per damaged or torn record that held frames or events (read with
+        ``allow_damaged``; empty for an intact file).
     """
 
     path: Path
@@ -139,6 +199,8 @@ class SessionIndex:
     use_publish_time: bool
     frame_hw: tuple[int, int]
     events: tuple[PhaseEvent, ...]
+    layout: FileScan
+    damaged: tuple[str, ...] = ()
 
     def iter_frames(self, start: int, stop: int) -> Iterator[np.ndarray]:
         """Decode frames start..stop-1 (in capture-time order) as (H, W, 3) uint8 RGB."""
@@ -147,13 +209,13 @@ class SessionIndex:
         lo, hi = int(self.log_ns[start:stop].min()), int(self.log_ns[start:stop].max()) + 1
         pending: dict[int, np.ndarray] = {}
         want = start
-        for m in _read_ros2(self.path, [self.topic], start_time=lo, end_time=hi):
-            t = m.publish_time_ns if self.use_publish_time else _stamp_ns(m.ros_msg)
+        for message, msg in _decoded(self.path, self.layout, self.topic, starting_at=lo, ending_before=hi):
+            t = message.publish_time if self.use_publish_time else _stamp_ns(msg)
             i = int(np.searchsorted(self.t_ns, t))
-            if not (start <= i < stop) or self.t_ns[i] != t:
+            if not (start <= i < stop) or i >= len(self.t_ns) or self.t_ns[i] != t:
                 continue
             try:
-                pending[i] = decode_image(m.ros_msg, self.schema_name)
+                pending[i] = decode_image(msg, self.schema_name)
             except ValueError as exc:
                 raise InputFileError(self.path, f"frame {i} on {self.topic}: {exc}") from exc
             while want in pending:
@@ -161,30 +223,39 @@ class SessionIndex:
                 want += 1
 
 
-def read_session_index(path: str | Path, *, topic: str | None = None) -> SessionIndex:
-    """Scan a session once: camera topic, frame capture times, frame size and events."""
+def read_session_index(
+    path: str | Path, *, topic: str | None = None, allow_damaged: bool = False
+) -> SessionIndex:
+    """Scan a session once: camera topic, frame capture times, frame size and events.
+
+    Reads through the bench's tolerant reader (:mod:`rig.record.tolerant`): a session whose damaged
+    or torn records held frames or events raises :class:`DamagedSessionError` naming them, unless
+    ``allow_damaged``, which reads the intact part.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputFileError(path, "no such session file")
-    topics = _topics(path)
+    found = _scan(path)
+    topics = _topics(found)
     wanted = [topic] if topic else [t for t, _ in CAMERA_TOPICS]
-    found = [t for t in wanted if t in topics]
-    if not found:
+    found_topics = [t for t in wanted if t in topics]
+    if not found_topics:
         raise NoCameraTopicError(path, wanted, topics)
-    cam = found[0]
+    cam = found_topics[0]
     schema = topics[cam]
     if schema not in _IMAGE_SCHEMAS | _COMPRESSED_SCHEMAS:
         raise InputFileError(path, f"{cam} carries {schema!r}, not sensor_msgs/msg/Image or CompressedImage")
+    damaged = _damage_check(path, found, [cam, EVENTS_TOPIC], allow_damaged=allow_damaged)
 
     stamps, pubs, logs = [], [], []
     hw: tuple[int, int] | None = None
-    for m in _read_ros2(path, [cam]):
-        stamps.append(_stamp_ns(m.ros_msg))
-        pubs.append(m.publish_time_ns)
-        logs.append(m.log_time_ns)
+    for message, msg in _decoded(path, found, cam):
+        stamps.append(_stamp_ns(msg))
+        pubs.append(message.publish_time)
+        logs.append(message.log_time)
         if hw is None:
             try:
-                hw = decode_image(m.ros_msg, schema).shape[:2]
+                hw = decode_image(msg, schema).shape[:2]
             except ValueError as exc:
                 raise InputFileError(path, f"first frame on {cam}: {exc}") from exc
     if hw is None:
@@ -199,9 +270,8 @@ def read_session_index(path: str | Path, *, topic: str | None = None) -> Session
 
     events: list[PhaseEvent] = []
     if EVENTS_TOPIC in topics:
-        for m in _read_ros2(path, [EVENTS_TOPIC]):
-            msg = m.ros_msg
-            te = _stamp_ns(msg) or m.publish_time_ns
+        for message, msg in _decoded(path, found, EVENTS_TOPIC):
+            te = _stamp_ns(msg) or message.publish_time
             events.append(_phase_event(te, str(getattr(msg, "kind", "")), str(getattr(msg, "detail", ""))))
     events.sort(key=lambda e: e.t_ns)
     return SessionIndex(
@@ -213,4 +283,6 @@ def read_session_index(path: str | Path, *, topic: str | None = None) -> Session
         use_publish_time=use_pub,
         frame_hw=(int(hw[0]), int(hw[1])),
         events=tuple(events),
+        layout=found,
+        damaged=damaged,
     )

@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from surgemod.errors import InputFileError
 from surgemod.evaluation.metrics import resample_to_frames
+from surgemod.session import read_topics
 
 __all__ = [
     "CameraModel",
@@ -122,30 +123,19 @@ def _stamp(msg) -> int:
 
 
 def read_streams(path: str | Path) -> SessionStreams:
-    """Read /ft/wrench, /arm/state and /session/events of a recorded session."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
+    """Read /ft/wrench, /arm/state and /session/events of a recorded session (the tolerant reader's way)."""
     path = Path(path)
     wrench: list[tuple[int, float, float, float]] = []
     arm: list[tuple[int, ...]] = []
     events: list[tuple[int, str, str]] = []
-    try:
-        with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _, channel, _, msg in reader.iter_decoded_messages(
-                topics=["/ft/wrench", "/arm/state", "/session/events"]
-            ):
-                if channel.topic == "/ft/wrench":
-                    fo = msg.wrench.force
-                    wrench.append((_stamp(msg), fo.x, fo.y, fo.z))
-                elif channel.topic == "/arm/state":
-                    arm.append((_stamp(msg), *list(msg.pose)))
-                else:
-                    events.append((_stamp(msg), str(msg.kind), str(msg.detail)))
-    except (McapError, OSError, ValueError) as exc:
-        raise InputFileError(path, f"cannot read the F/T and arm streams ({exc})") from exc
+    for topic, msg in read_topics(path, ["/ft/wrench", "/arm/state", "/session/events"]):
+        if topic == "/ft/wrench":
+            fo = msg.wrench.force
+            wrench.append((_stamp(msg), fo.x, fo.y, fo.z))
+        elif topic == "/arm/state":
+            arm.append((_stamp(msg), *list(msg.pose)))
+        else:
+            events.append((_stamp(msg), str(msg.kind), str(msg.detail)))
     for topic, rows in (("/ft/wrench", wrench), ("/arm/state", arm)):
         if len(rows) < 2:
             raise InputFileError(path, f"needs at least two messages on {topic}, found {len(rows)}")

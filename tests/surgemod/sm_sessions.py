@@ -37,12 +37,13 @@ def write_session(
     compressed: bool = False,
     wrench_ns: np.ndarray | None = None,
     recv_latency_ns: int = 2_000_000,
+    chunk_size: int = 1024 * 1024,
 ) -> Path:
     """Write an MCAP like the recorder's: camera frames (header stamp = capture time), events, wrenches."""
     from mcap_ros2.writer import Writer
 
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=chunk_size)
         if frames is not None and t_ns is not None:
             if compressed:
                 schema = w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED_DEF)

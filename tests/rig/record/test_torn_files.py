@@ -185,6 +185,7 @@ def _answer_all_three(path: Path, stock: Counter, total: int, *, cut: bool) -> N
             assert cut or any(r.startswith("damaged: ") for r in doc.reasons)
 
 
+@pytest.mark.slow
 def test_every_cut_and_every_damage_is_answered_and_keeps_the_intact_chunks(session, tmp_path):
     path, data = session
     total = sum(_stock_messages(data, data).values())

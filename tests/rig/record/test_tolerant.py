@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import random
 
 import pytest
 from mcap.reader import make_reader
@@ -157,3 +158,38 @@ def test_a_damaged_attachment_is_caught_by_its_crc(tmp_path):
     at = data.index(b"hello")
     s = scan(_write(tmp_path, _flip(data, at)))
     assert [d.what for d in s.damaged] == ["attachment"] and s.attachments == () and s.message_count == 60
+
+
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.LZ4])
+def test_uncompressed_and_lz4_chunks_cut_and_damaged_keep_what_the_stock_reader_reads(tmp_path, compression):
+    """Inner records of an uncompressed chunk must never be taken for top-level ones while resyncing."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    data = _file(compression)
+    chunks = _chunks(data)
+
+    def stock(copy: bytes) -> list[tuple[int, int, bytes]]:
+        out = []
+        for ci in chunks:
+            rs = ReadDataStream(io.BytesIO(copy[ci.chunk_start_offset :]))
+            try:
+                if rs.read1() != 0x06 or rs.read8() != ci.chunk_length - 9:
+                    continue
+                records = breakup_chunk(Chunk.read(rs), validate_crc=True)
+            except Exception:  # noqa: BLE001 - the stock library's verdict: damaged
+                continue
+            out += [(m.channel_id, m.log_time, m.data) for m in records if isinstance(m, Message)]
+        return sorted(out)
+
+    rng = random.Random(7)
+    copies = [data[:cut] for cut in range(9, len(data), len(data) // 60)]
+    for _ in range(60):
+        at, width = rng.randrange(8, len(data)), rng.choice((1, 8, 64))
+        copies.append(_flip(data, at, min(width, len(data) - at)))
+    for i, copy in enumerate(copies):
+        p = _write(tmp_path, copy, f"c{i}.mcap")
+        s = scan(p)
+        got = sorted((m.channel_id, m.log_time, m.data) for _, _, m in iter_messages(p, s))
+        assert got == stock(copy), f"copy {i}: {[d.describe() for d in s.damaged]}"

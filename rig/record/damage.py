@@ -7,6 +7,7 @@ See :mod:`rig.record.tolerant` for how a file is walked. These are plain frozen 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
@@ -26,6 +27,13 @@ __all__ = [
 DAMAGED_EXIT_CODE = 4
 #: records whose loss loses recorded data (everything else is an index, rebuilt from the data)
 HOLDS_DATA = frozenset({"chunk", "message", "metadata", "attachment", "schema", "channel", "record"})
+
+
+def _utc(t_ns: int) -> str:
+    """A UTC-timeline time in ns as ISO 8601 to the millisecond, for people reading a damage line."""
+    return (
+        datetime.fromtimestamp(t_ns / 1e9, tz=UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    )
 
 
 class NotMcapError(UserError, ValueError):
@@ -72,10 +80,11 @@ class DamagedRecord:
         if self.start_ns is not None and self.end_ns is not None:
             bound = "between" if self.span_from == "neighbours" else "log time"
             parts.append(
-                f"{bound} {self.start_ns}–{self.end_ns} ns ({(self.end_ns - self.start_ns) / 1e9:.3f} s)"
+                f"{bound} {self.start_ns}–{self.end_ns} ns (from {_utc(self.start_ns)}, "
+                f"{(self.end_ns - self.start_ns) / 1e9:.3f} s)"
             )
         elif self.start_ns is not None:
-            parts.append(f"from log time {self.start_ns} ns")
+            parts.append(f"from log time {self.start_ns} ns ({_utc(self.start_ns)})")
         held = f"{self.messages} messages" if self.messages is not None else ""
         if self.topics:
             held = f"{held} on {', '.join(self.topics)}".strip()

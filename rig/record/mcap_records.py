@@ -171,9 +171,11 @@ def trusted_summary(buf: bytes | memoryview, *, check_crc: bool = True) -> Trust
 
 
 def why(exc: BaseException) -> str:
-    """An exception as ``Type: first line`` for a damage report."""
+    """An exception as ``Type: first line`` for a damage report (our own ValueErrors without the type)."""
     text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+    if not text:
+        return type(exc).__name__
+    return text[0] if type(exc) is ValueError else f"{type(exc).__name__}: {text[0]}"
 
 
 def parse_record(buf: bytes | memoryview, pos: int, *, check_crc: bool = True) -> Parsed:

@@ -52,7 +52,7 @@ class RecoveryReport:
         lo, hi = self.loss_window_ns
         lines = [f"recovered {self.messages} messages on {len(self.per_topic)} topics → {self.output}",
                  f"  source ended: {self.stopped_because}"]
-        lines += [f"  {d.describe()}" for d in self.damaged]
+        lines += [f"  damaged: {d.describe()}" for d in self.damaged]
         if self.missing_per_topic:
             lines.append("  the file's statistics count messages no intact chunk holds: "
                          + ", ".join(f"{t} {n}" for t, n in sorted(self.missing_per_topic.items())))

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from surgemod.errors import InputFileError, SegmentError
-from surgemod.session import PhaseEvent, read_session_index
+from surgemod.session import DamagedSpan, PhaseEvent, read_session_index
 
 __all__ = ["Clip", "load_clip", "load_video", "load_session"]
 
@@ -43,7 +43,8 @@ class Clip:
     :param source: where the clip came from (for messages).
     :param events: phase events inside the clip, if it came from a session.
     :param source_start: index of frame 0 in the lazy source (set by `slice`).
-    :param damaged: one line per damaged record of the source session read anyway (``allow_damaged``).
+    :param damaged: damaged records of the source session that held frames or events, read around
+        (``allow_damaged``); the CLI refuses a clip whose span they touch.
     """
 
     frames: np.ndarray | FrameSource
@@ -53,7 +54,7 @@ class Clip:
     source: str = "<array>"
     events: tuple[PhaseEvent, ...] = field(default=())
     source_start: int = 0
-    damaged: tuple[str, ...] = ()
+    damaged: tuple[DamagedSpan, ...] = ()
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_ns)

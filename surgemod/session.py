@@ -24,6 +24,7 @@ from rig.record.damage import FileScan
 from surgemod.errors import DamagedSessionError, InputFileError, NoCameraTopicError
 
 __all__ = [
+    "DamagedSpan",
     "PhaseEvent",
     "SessionIndex",
     "read_session_index",
@@ -99,15 +100,49 @@ def _decoded(
         yield message, decoder(message.data)
 
 
-def _damage_check(path: Path, found: FileScan, topics: list[str], *, allow_damaged: bool) -> tuple[str, ...]:
+#: log time (host receive) of a frame is at most this after its capture stamp, when matching spans
+RECEIVE_MARGIN_NS = 250_000_000
+
+
+@dataclass(frozen=True, kw_only=True)
+class DamagedSpan:
+    """A damaged or torn record of a session that held (or may have held) frames or events.
+
+    :param start_ns: log time of its first message (UTC ns), None when the file does not say;
+        likewise ``end_ns``. :param topics: its topics, empty when unknown. :param text: one line
+        naming it (byte range, span, topics, cause).
+    """
+
+    start_ns: int | None
+    end_ns: int | None
+    topics: tuple[str, ...]
+    text: str
+
+    @property
+    def frames_only(self) -> bool:
+        """It held no events (so phase boundaries are intact) and its topics are known."""
+        return bool(self.topics) and EVENTS_TOPIC not in self.topics
+
+    def overlaps(self, t0_ns: int, t1_ns: int) -> bool:
+        """Whether frames captured in [t0_ns, t1_ns] could have been in it (unknown span: yes)."""
+        if self.start_ns is None or self.end_ns is None:
+            return True
+        return self.start_ns <= t1_ns + RECEIVE_MARGIN_NS and self.end_ns >= t0_ns
+
+
+def _damage_check(
+    path: Path, found: FileScan, topics: list[str], *, allow_damaged: bool
+) -> tuple[DamagedSpan, ...]:
     """Refuse a file whose damaged or torn records held messages on ``topics`` (or on unknown topics).
 
-    Returns the one-line descriptions of that damage when ``allow_damaged`` (the intact part is read).
+    Returns that damage when ``allow_damaged`` (the intact part is read).
     """
     hit = [d for d in found.damaged if d.loses_messages and (not d.topics or set(d.topics) & set(topics))]
     if hit and not allow_damaged:
         raise DamagedSessionError(path, [d.describe() for d in hit])
-    return tuple(d.describe() for d in hit)
+    return tuple(
+        DamagedSpan(start_ns=d.start_ns, end_ns=d.end_ns, topics=d.topics, text=d.describe()) for d in hit
+    )
 
 
 def read_topics(
@@ -187,7 +222,7 @@ class SessionIndex:
     :param t_ns: ndarray, shape (T,), int64: capture times in ascending order.
     :param log_ns: ndarray, shape (T,), int64: MCAP log_time of each frame (for ranged reads).
     :param layout: the tolerant reader's scan of the file: the intact chunks frames are read from.
-    :param damaged: one line per damaged or torn record that held frames or events (read with
+    :param damaged: each damaged or torn record that held frames or events (read with
         ``allow_damaged``; empty for an intact file).
     """
 
@@ -200,7 +235,7 @@ class SessionIndex:
     frame_hw: tuple[int, int]
     events: tuple[PhaseEvent, ...]
     layout: FileScan
-    damaged: tuple[str, ...] = ()
+    damaged: tuple[DamagedSpan, ...] = ()
 
     def iter_frames(self, start: int, stop: int) -> Iterator[np.ndarray]:
         """Decode frames start..stop-1 (in capture-time order) as (H, W, 3) uint8 RGB."""

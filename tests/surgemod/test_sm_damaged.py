@@ -9,7 +9,7 @@ import pytest
 from mcap.reader import make_reader
 from sm_sessions import write_session
 
-from surgemod.cli import main
+from surgemod.cli import _load_input, build_parser, main
 from surgemod.clip import load_session
 from surgemod.errors import DamagedSessionError
 from surgemod.session import read_session_index
@@ -76,3 +76,29 @@ def test_cli_refuses_with_one_line_and_exit_code_4(sessions, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 4
     assert err.startswith("error: ") and len(err.strip().splitlines()) == 1 and "damaged: chunk" in err
+
+
+def test_cli_reads_a_span_the_damage_does_not_touch(tmp_path, capsys):
+    rng = np.random.default_rng(4)
+    frames = rng.integers(0, 255, (24, 16, 20, 3), dtype=np.uint8)
+    t = T0 + np.arange(24, dtype=np.int64) * 33_333_333
+    good = write_session(
+        tmp_path / "g.mcap", frames, t, events=[(int(t[0]), "phase", "natural")], chunk_size=2000
+    )
+    data = good.read_bytes()
+    with io.BytesIO(data) as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    ci = next(c for c in chunks if c.message_start_time > int(t[18]))  # frames after 0.6 s
+    bad = bytearray(data)
+    mid = ci.chunk_start_offset + ci.chunk_length // 2
+    bad[mid : mid + 16] = bytes(b ^ 0x5A for b in bad[mid : mid + 16])
+    path = tmp_path / "late_damage.mcap"
+    path.write_bytes(bytes(bad))
+    argv = ["modes", str(path), "--mask", "0,0;19,0;19,15;0,15", "--k", "2", "--out", str(tmp_path / "m.npz")]
+    assert main([*argv, "--quiet"]) == 4  # the whole session includes the damage
+    assert "damaged: chunk" in capsys.readouterr().err
+    early = _load_input(build_parser().parse_args([*argv, "--end-s", "0.3"]), auto_phase="natural")
+    np.testing.assert_array_equal(
+        early.t_ns, t[t - t[0] < 300_000_000]
+    )  # 0-0.3 s is intact: read, no refusal
+    assert "warning" not in capsys.readouterr().err

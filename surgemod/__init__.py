@@ -19,6 +19,7 @@ __all__ = [
     "load_clip",
     "load_video",
     "load_session",
+    "select_span",
     "Roi",
     "ModeBasis",
     "ModeConfig",
@@ -35,6 +36,7 @@ __all__ = [
     "compare_components",
     "resample_to_frames",
     "EstimatorError",
+    "DamagedSessionError",
 ]
 
 _WHERE = {
@@ -42,6 +44,7 @@ _WHERE = {
     "load_clip": "surgemod.clip",
     "load_video": "surgemod.clip",
     "load_session": "surgemod.clip",
+    "select_span": "surgemod.clip",
     "Roi": "surgemod.masks",
     "ModeBasis": "surgemod.modes",
     "ModeConfig": "surgemod.modes",
@@ -58,6 +61,7 @@ _WHERE = {
     "compare_components": "surgemod.evaluation.metrics",
     "resample_to_frames": "surgemod.evaluation.metrics",
     "EstimatorError": "surgemod.errors",
+    "DamagedSessionError": "surgemod.errors",
 }
 
 

@@ -164,40 +164,20 @@ def _tool_mask(a: argparse.Namespace):
 
 
 def _load_input(a: argparse.Namespace, *, auto_phase: str | None = None):
-    """Load the clip and apply --segment / --start-s / --end-s."""
-    from surgemod.clip import load_clip
+    """Load the clip and apply --segment / --start-s / --end-s (refusing damage in that span)."""
+    from surgemod.clip import load_clip, select_span
 
-    clip = load_clip(a.input, topic=a.topic, allow_damaged=True)
-    _refuse_damage(a, [d for d in clip.damaged if not d.frames_only])  # events lost: phases unreliable
-    seg = a.segment
-    if seg == "auto":
-        has = auto_phase is not None and any(
-            e.kind == "phase" and e.detail == auto_phase for e in clip.events
-        )
-        seg = auto_phase if has else "all"
-    lo = None  # where the span starts: its phase event, or the unknown start of the session
-    if seg and seg != "all":
-        first, _, last = seg.partition(":")
-        whole, clip = clip, clip.select_phases(first.strip().lower(), (last.strip().lower() or None))
-        lo = max(e.t_ns for e in whole.events if e.kind == "phase" and e.detail == first.strip().lower()
-                 and e.t_ns <= clip.t_ns[0])  # fmt: skip
-    clip = clip.select_time(a.start_s, a.end_s)
-    # from the span's start (frames lost there would shift --start-s, which counts from its first frame)
-    # to its last frame, or to the end of the session when the span runs there
-    t0 = lo if lo is not None else -(2**62)
-    t1 = int(clip.t_ns[-1]) if a.end_s is not None or lo is not None else 2**62
-    _refuse_damage(a, [d for d in clip.damaged if d.frames_only and d.overlaps(t0, t1)])
-    return clip
-
-
-def _refuse_damage(a: argparse.Namespace, damaged: list) -> None:
-    """Damaged records that touch the clip: refused (exit code 4) unless --allow-damaged, then warned."""
-    from surgemod.errors import DamagedSessionError
-
-    if damaged and not getattr(a, "allow_damaged", False):
-        raise DamagedSessionError(a.input, [d.text for d in damaged])
-    for d in damaged:
+    clip = select_span(
+        load_clip(a.input, topic=a.topic, allow_damaged=True),
+        segment=a.segment,
+        start_s=a.start_s,
+        end_s=a.end_s,
+        auto_phase=auto_phase,
+        allow_damaged=getattr(a, "allow_damaged", False),
+    )
+    for d in clip.damaged:
         print(f"warning: {a.input}: reading the intact part; damaged: {d.text}", file=sys.stderr)
+    return clip
 
 
 def _say(a: argparse.Namespace, text: str) -> None:

@@ -16,16 +16,16 @@ Example (in memory):
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from surgemod.errors import InputFileError, SegmentError
+from surgemod.errors import DamagedSessionError, InputFileError, SegmentError
 from surgemod.session import DamagedSpan, PhaseEvent, read_session_index
 
-__all__ = ["Clip", "load_clip", "load_video", "load_session"]
+__all__ = ["Clip", "load_clip", "load_video", "load_session", "select_span"]
 
 #: A lazy source: called with (start, stop) source indices, yields those frames in order.
 FrameSource = Callable[[int, int], Iterator[np.ndarray]]
@@ -254,3 +254,48 @@ def load_clip(path: str | Path, *, topic: str | None = None, allow_damaged: bool
     if path.suffix.lower() == ".mcap":
         return load_session(path, topic=topic, allow_damaged=allow_damaged)
     return load_video(path)
+
+
+def select_span(
+    clip: Clip,
+    *,
+    segment: str | None = "all",
+    start_s: float | None = None,
+    end_s: float | None = None,
+    auto_phase: str | None = None,
+    allow_damaged: bool = False,
+) -> Clip:
+    """The frames of a phase span (``PHASE`` or ``FIRST:LAST``, ``all``, or ``auto`` = ``auto_phase``
+    if the clip has it) and a time window in it, refusing damage of the source session that touches them.
+
+    Damage on events (or on unknown topics) is refused before the span is chosen, since phase
+    boundaries may be lost; damage that held only frames is refused when it lies between the span's
+    start (its phase event, or the session's start: lost frames there would shift ``start_s``, which
+    counts from the span's first frame) and its last frame (the session's end when the span runs
+    there). ``allow_damaged`` reads the intact part instead; the returned clip's ``damaged`` lists
+    the damage that touched it.
+    """
+    touched = [d for d in clip.damaged if not d.frames_only]
+    if touched and not allow_damaged:
+        raise DamagedSessionError(clip.source, [d.text for d in touched])
+    seg = segment
+    if seg == "auto":
+        has = auto_phase is not None and any(
+            e.kind == "phase" and e.detail == auto_phase for e in clip.events
+        )
+        seg = auto_phase if has else "all"
+    lo = None
+    if seg and seg != "all":
+        first, _, last = seg.partition(":")
+        first = first.strip().lower()
+        whole, clip = clip, clip.select_phases(first, (last.strip().lower() or None))
+        lo = max(
+            e.t_ns for e in whole.events if e.kind == "phase" and e.detail == first and e.t_ns <= clip.t_ns[0]
+        )
+    clip = clip.select_time(start_s, end_s)
+    t0 = lo if lo is not None else -(2**62)
+    t1 = int(clip.t_ns[-1]) if end_s is not None or lo is not None else 2**62
+    touched += [d for d in clip.damaged if d.frames_only and d.overlaps(t0, t1)]
+    if touched and not allow_damaged:
+        raise DamagedSessionError(clip.source, [d.text for d in touched])
+    return replace(clip, damaged=tuple(touched))

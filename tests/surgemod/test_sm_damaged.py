@@ -9,8 +9,8 @@ import pytest
 from mcap.reader import make_reader
 from sm_sessions import write_session
 
-from surgemod.cli import _load_input, build_parser, main
-from surgemod.clip import load_session
+from surgemod.cli import main
+from surgemod.clip import load_session, select_span
 from surgemod.errors import DamagedSessionError
 from surgemod.session import read_session_index
 
@@ -97,8 +97,12 @@ def test_cli_reads_a_span_the_damage_does_not_touch(tmp_path, capsys):
     argv = ["modes", str(path), "--mask", "0,0;19,0;19,15;0,15", "--k", "2", "--out", str(tmp_path / "m.npz")]
     assert main([*argv, "--quiet"]) == 4  # the whole session includes the damage
     assert "damaged: chunk" in capsys.readouterr().err
-    early = _load_input(build_parser().parse_args([*argv, "--end-s", "0.3"]), auto_phase="natural")
+    early = select_span(
+        load_session(path, allow_damaged=True), segment="auto", auto_phase="natural", end_s=0.3
+    )
     np.testing.assert_array_equal(
         early.t_ns, t[t - t[0] < 300_000_000]
     )  # 0-0.3 s is intact: read, no refusal
-    assert "warning" not in capsys.readouterr().err
+    assert early.damaged == ()
+    with pytest.raises(DamagedSessionError, match="damaged: chunk"):
+        select_span(load_session(path, allow_damaged=True), segment="natural", start_s=0.3)

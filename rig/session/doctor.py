@@ -97,7 +97,6 @@ class Report:
     thresholds: dict[str, Any] = field(default_factory=dict)
     damaged: list[dict[str, Any]] = field(default_factory=list)
 
-
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 

@@ -98,3 +98,7 @@ class DamagedSessionError(InputFileError):
             f"damaged: {self.damaged[0]}{more}; pass --allow-damaged to read the intact "
             "part, or rebuild the file with `rig recover`",
         )
+
+
+class NoMotionError(EstimatorError):
+    """A natural-motion clip with no motion to build mode shapes from."""

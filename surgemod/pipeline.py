@@ -22,7 +22,7 @@ import numpy as np
 from surgemod.backend import get_backend
 from surgemod.clip import Clip
 from surgemod.displacement import iter_displacements
-from surgemod.errors import ClipTooShortError, ConfigError, MaskSizeError
+from surgemod.errors import ClipTooShortError, ConfigError, MaskSizeError, NoMotionError
 from surgemod.filtering import FilterConfig
 from surgemod.flow import FlowConfig, ToolMask, check_raft_available
 from surgemod.masks import Roi, check_mask
@@ -107,15 +107,25 @@ def compute_modes(
         for d in stream:
             ref = d.frame if ref is None else ref
             acc.update(d.x)
-        return acc.finish(mask=mask, ref_frame=ref)
+        return _with_modes(acc.finish(mask=mask, ref_frame=ref))
     x = np.empty((clip.n_frames, n_dof), np.float32)
     ref = None
     for d in stream:
         ref = d.frame if ref is None else ref
         x[d.index] = d.x
-    return modes_from_displacements(
-        x, fps=clip.fps, mask=mask, ref_frame=ref, config=config.modes, backend=be
+    return _with_modes(
+        modes_from_displacements(x, fps=clip.fps, mask=mask, ref_frame=ref, config=config.modes, backend=be)
     )
+
+
+def _with_modes(basis: ModeBasis) -> ModeBasis:
+    """The basis, or a plain error when no frequency bin carried motion to build a mode from."""
+    if basis.n_modes == 0:
+        raise NoMotionError(
+            "the natural-motion clip shows no motion in the organ mask that a mode can be built from "
+            "(modes would be noise): record a longer clip, or one with pumping or breathing"
+        )
+    return basis
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -218,3 +218,12 @@ def test_out_is_checked_before_any_work(files, tmp_path, capsys) -> None:
                     "--out", tmp_path / "a" / "b" / "m.npz", "--quiet"], capsys)  # fmt: skip
     assert rc == 0, err
     assert (tmp_path / "a" / "b" / "m.npz").is_file()
+
+
+def test_a_clip_with_no_motion_to_model_is_one_plain_line(tmp_path, capsys) -> None:
+    frames = np.random.default_rng(0).integers(0, 256, (40, 48, 64, 3), dtype=np.uint8)  # no coherent motion
+    video = write_video(tmp_path / "noise.avi", frames)
+    rc, err = _run(["modes", video, "--mask", "5,5;60,5;60,40;5,40", "--k", "5", "--out", tmp_path / "m.npz",
+                    "--quiet"], capsys)  # fmt: skip
+    assert rc == 2 and err.count("\n") == 1 and "no motion" in err and "longer clip" in err, err
+    assert not (tmp_path / "m.npz").exists()

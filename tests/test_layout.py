@@ -58,7 +58,7 @@ def test_every_package_says_what_it_is_and_lists_its_names():
 
 @pytest.mark.parametrize("package", ["drivers.sri", "drivers.elfin", "drivers.regulator", "drivers.camera",
                                      "sim.devices", "rig.record", "rig.session", "rig.protocol",
-                                     "rig.dataset", "surgemod.evaluation"])  # fmt: skip
+                                     "rig.dataset", "rig.live", "surgemod.evaluation"])  # fmt: skip
 def test_job_packages_re_export_their_public_names(package):
     import importlib
 

@@ -36,6 +36,8 @@ BACKENDS = ("realsense", "v4l2", "oak", "sim")
 
 def add_parser(subparsers: Any) -> None:
     """Add the ``camera`` subcommand group (list, record)."""
+    from rig.cli.live import add_live_arguments
+
     group = subparsers.add_parser(
         "camera", help="list attached cameras; record one camera to MCAP",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -81,6 +83,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--png-level", type=int, default=1, help="PNG zlib level 0-9 (default: %(default)s)")
     p.add_argument("--compression", choices=("none", "lz4", "zstd"), default="none",
                    help="MCAP chunk compression (default: none, so raw 1080p30 keeps up on two cores)")
+    add_live_arguments(p)
     p.set_defaults(func=cmd_record)
 
 
@@ -184,6 +187,7 @@ def record_camera(
     workers: int | None = None,
     drive: Driver = _wait,
     compression: str = "none",
+    live: Any = None,
 ) -> RecordResult:
     """Record ``camera`` for ``seconds`` (or until its file ends) through the session recorder.
 
@@ -191,7 +195,7 @@ def record_camera(
     for 1080p30 on two cores, and PNG/JPEG frames are already compressed (bench_camera_storage.py).
 
     ``drive(seconds, ended)`` runs on the calling thread while the camera streams (a sim world steps
-    there); by default it just waits.
+    there); by default it just waits. ``live`` (a :class:`rig.live.LiveServer`) shows it as it records.
     """
     from rig.record.recorder import Recorder
 
@@ -210,7 +214,8 @@ def record_camera(
     meta = {"camera": {"driver": type(camera).__name__, "storage": storage.format,
                        "jpeg_quality": str(storage.jpeg_quality)}, **(metadata or {})}  # fmt: skip
     pool = ImageEncoderPool(storage, max_pending=max_pending, workers=workers)
-    rec = Recorder(out, metadata=meta, image_encoder=pool, queue_size=queue_size, compression=compression)
+    rec = Recorder(out, metadata=meta, image_encoder=pool, queue_size=queue_size, compression=compression,
+                   live=live)
     try:
         with rec:
             pool.attach(camera)  # first: submit each frame for encoding as it arrives
@@ -234,18 +239,26 @@ def record_camera(
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from rig.cli.live import start_live
+
     try:
         storage = ImageStorage(format=args.storage, jpeg_quality=args.jpeg_quality, png_level=args.png_level)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if args.seconds <= 0:
         raise UserError(f"--seconds must be > 0, got {args.seconds}")
-    camera, owned, drive = make_camera(args)
+    live = start_live(args)  # first: a port in use stops here, before the camera opens
     try:
-        res = record_camera(camera, args.out, storage, args.seconds, drive=drive, compression=args.compression)
+        camera, owned, drive = make_camera(args)
+        try:
+            res = record_camera(camera, args.out, storage, args.seconds, drive=drive,
+                                compression=args.compression, live=live)  # fmt: skip
+        finally:
+            for obj in owned:
+                obj.close()
     finally:
-        for obj in owned:
-            obj.close()
+        if live is not None:
+            live.close()
     print(
         f"{args.out}: {res.frames_written}/{res.frames_received} frames written ({storage.format}), "
         f"{res.frames_dropped} dropped (encoder {res.dropped_encoder}, recorder {res.dropped_recorder}), "

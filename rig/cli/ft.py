@@ -31,6 +31,8 @@ __all__ = ["SriLinkLostError", "add_parser"]
 
 def add_parser(subparsers: Any) -> None:
     """Add the ``ft`` subcommand group (stream, tare, sim)."""
+    from rig.cli.live import add_live_arguments
+
     group = subparsers.add_parser(
         "ft", help="SRI F/T sensor: record a stream, tare, or run the M8128 simulator",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -52,6 +54,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--out", required=True, type=out_file, help="output .mcap path")
     p.add_argument("--stall-timeout", type=float, default=1.0,
                    help="no valid frame for this long = link lost, reconnect, s (default: %(default)s)")  # fmt: skip
+    add_live_arguments(p)
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("tare", help="zero all six channels at the current load (AT+ADJZF)",
@@ -104,12 +107,14 @@ class SriLinkLostError(DeviceConnectionError):
 
 
 def cmd_stream(args: argparse.Namespace) -> int:
+    from rig.cli.live import start_live
     from rig.record.recorder import Recorder
 
     if not args.seconds > 0:
         raise UserError(f"--seconds: expected a duration > 0, got {args.seconds}")
     out = Path(args.out)
     sensor = SriFtSensor(_config(args, rate_hz=args.rate, stall_timeout_s=args.stall_timeout))
+    live = start_live(args)  # first: a port in use stops here, before the sensor is opened
     seen = {"samples": 0}
 
     def count(sample: object) -> None:
@@ -120,7 +125,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
         sensor.connect()
         sensor.configure()
         meta = {"ft": sensor.describe(), "session": {"kind": "rig ft stream", "seconds": str(args.seconds)}}
-        with Recorder(out, metadata=meta) as rec:
+        with Recorder(out, metadata=meta, live=live) as rec:
             rec.attach(sensor)
             sensor.subscribe(count)
             rec.event("ft_stream_start", f"{args.port} at {args.rate} Hz", source=sensor.name)
@@ -134,6 +139,8 @@ def cmd_stream(args: argparse.Namespace) -> int:
                 rec.event("ft_stream_stop", _summary(sensor), source=sensor.name)
     finally:
         sensor.close()
+        if live is not None:
+            live.close()
     if not link_ok:
         raise SriLinkLostError(
             f"{sensor} on {args.port}: link lost and not restored ({sensor.last_error}); "

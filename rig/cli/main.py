@@ -30,7 +30,7 @@ from rig.outputs import out_dir, out_file
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 #: modules that add a subcommand group through ``add_parser(subparsers)``
-SUBCOMMAND_MODULES: list[str] = ["rig.cli.calibrate", "rig.cli.camera", "rig.cli.arm", "rig.cli.run", "rig.cli.ft", "rig.cli.regulator", "rig.cli.dataset"]
+SUBCOMMAND_MODULES: list[str] = ["rig.cli.calibrate", "rig.cli.camera", "rig.cli.arm", "rig.cli.run", "rig.cli.ft", "rig.cli.regulator", "rig.cli.dataset", "rig.cli.live"]
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -64,6 +64,7 @@ def _progress_printer(enabled: bool) -> Callable[[float, float, str], None] | No
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from rig.cli.live import start_live
     from rig.errors import UserError
     from rig.record.sim_session import PokeSessionConfig, run_poke_session
     from rig.session.inspect import inspect_session
@@ -71,10 +72,15 @@ def cmd_record(args: argparse.Namespace) -> int:
     if not args.sim:
         raise UserError("only --sim is available for `rig record`; real benches run `rig run PROTOCOL`")
     out = Path(args.out)
-    warn_unclosed(out.parent)
     cfg = PokeSessionConfig(seconds=args.seconds, depth_mm=args.depth, poke=not args.no_poke,
                             pump=not args.no_pump)
-    summary = run_poke_session(out, cfg, progress=_progress_printer(not args.quiet))
+    live = start_live(args)  # first: a port in use stops here, before any file or device
+    warn_unclosed(out.parent)
+    try:
+        summary = run_poke_session(out, cfg, progress=_progress_printer(not args.quiet), live=live)
+    finally:
+        if live is not None:
+            live.close()
     info = inspect_session(out)
     print(info.to_text())
     print(f"simulated {summary.sim_seconds:.1f} s in {summary.wall_seconds:.1f} s wall "
@@ -129,6 +135,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rig.cli.live import add_live_arguments
+
     parser = argparse.ArgumentParser(
         prog="rig", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
@@ -157,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-pump", action="store_true", help="no pumping")
     p.add_argument("--out", required=True, type=out_file, help="output .mcap path")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_live_arguments(p)
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("inspect", help="list topics, message counts, rates and duration of a session",

@@ -32,6 +32,8 @@ _PROFILE_HELP = "register profile: a shipped name ({}) or a path to a .toml file
 
 def add_parser(subparsers: Any) -> None:
     """Add the ``regulator`` subcommand group (pump, vent, sim)."""
+    from rig.cli.live import add_live_arguments
+
     group = subparsers.add_parser(
         "regulator", help="drive a Modbus pressure regulator (pump a waveform, vent, simulate)",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -67,6 +69,7 @@ def add_parser(subparsers: Any) -> None:
         "--poll-rate", type=float, default=50.0, help="measured pressure poll rate, Hz (default: %(default)s)"
     )
     p.add_argument("--out", type=out_file, help="record to this .mcap file")
+    add_live_arguments(p)
     p.set_defaults(func=cmd_pump)
 
     p = sub.add_parser("vent", help="vent the regulator (setpoint 0 and its exhaust command)",
@@ -131,6 +134,7 @@ def _vent_note(regulator: ModbusRegulator) -> str:
 
 def cmd_pump(args: argparse.Namespace) -> int:
     from drivers.regulator.pump import Pump
+    from rig.cli.live import start_live
 
     if not args.seconds > 0:
         raise UserError(f"--seconds: expected a duration > 0, got {args.seconds}")
@@ -141,13 +145,14 @@ def cmd_pump(args: argparse.Namespace) -> int:
         raise UserError(
             f"waveform peak {waveform.max_bar:g} bar is above --max-pressure {config.max_pressure_bar:g} bar"
         )
+    live = start_live(args)  # first: a port in use stops here, before the regulator is opened
     recorder: Any = contextlib.nullcontext()
     if args.out:
         from rig.record.recorder import Recorder
 
         meta = {"regulator": {"url": args.modbus, "profile": regulator.profile.name, "waveform": repr(waveform),
                               "max_pressure_bar": str(config.max_pressure_bar)}}  # fmt: skip
-        recorder = Recorder(args.out, metadata=meta)
+        recorder = Recorder(args.out, metadata=meta, live=live)
     try:
         with recorder as rec:
             if rec is not None:
@@ -170,6 +175,8 @@ def cmd_pump(args: argparse.Namespace) -> int:
         raise UserError(f"{exc} ({_vent_note(regulator)})") from None
     finally:
         regulator.close()
+        if live is not None:
+            live.close()
     print(f"{regulator.profile.name} at {args.modbus}: {report.summary()}")
     return 0
 

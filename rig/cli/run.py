@@ -65,6 +65,7 @@ class ProgressPrinter:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from rig.bench_config import load_bench_config
+    from rig.cli.live import start_live
     from rig.errors import UserError
     from rig.protocol.files import load_protocol, shipped_protocols
     from rig.protocol.run import run_protocol
@@ -81,22 +82,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     bench = load_bench_config(args.config)
     out = Path(args.out)
     sim = args.sim or bench.all_sim
+    live = start_live(args)  # a port in use stops here, before any device or file
     if not args.quiet:
         where = "sim" if sim else f"bench {bench.name!r}"
         print(
             f"{protocol.name}: {protocol.summary()} on {where}; Ctrl-Z pauses, Ctrl-C aborts", file=sys.stderr
         )
-    result = run_protocol(
-        protocol,
-        bench,
-        out,
-        sim=sim,
-        seed=args.seed,
-        camera=not args.no_camera,
-        progress=None if args.quiet else ProgressPrinter(),
-        name=args.name,
-        handle_signals=True,
-    )
+    try:
+        result = run_protocol(
+            protocol,
+            bench,
+            out,
+            sim=sim,
+            seed=args.seed,
+            camera=not args.no_camera,
+            progress=None if args.quiet else ProgressPrinter(),
+            name=args.name,
+            handle_signals=True,
+            live=live,
+        )
+    finally:
+        if live is not None:
+            live.close()
     pushes = ", ".join(
         f"{pu.target:g}{'N' if pu.mode.value == 'force' else 'mm'}→{pu.force_n:.2f}N" for pu in result.pushes
     )
@@ -124,6 +131,8 @@ def cmd_sessions(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers: Any) -> None:
     """Add ``rig run`` and ``rig sessions`` to the ``rig`` command line."""
+    from rig.cli.live import add_live_arguments
+
     p = subparsers.add_parser(
         "run",
         help="run a poking protocol and record the session",
@@ -151,6 +160,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--no-camera", action="store_true", help="do not record the camera")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--list", action="store_true", help="list the shipped protocols and exit")
+    add_live_arguments(p)
     p.set_defaults(func=cmd_run)
 
     p = subparsers.add_parser(

@@ -40,6 +40,7 @@ def run_protocol(
     tags: Mapping[str, Any] | None = None,
     name: str | None = None,
     handle_signals: bool = False,
+    live: Any = None,
 ) -> SessionResult:
     """Run one session and close it; the Python entry point for scripts and dataset generators.
 
@@ -61,6 +62,7 @@ def run_protocol(
         progress=progress,
         tags=tags,
         name=name,
+        live=live,
     )
     previous: dict[int, Any] = {}
     if handle_signals and threading.current_thread() is threading.main_thread():

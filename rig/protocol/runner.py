@@ -34,6 +34,7 @@ from rig.protocol.pumping import SessionPump
 from rig.protocol.results import Progress, SessionResult, phase_records
 from rig.protocol.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker
 from rig.protocol.spec import Protocol
+from rig.record.frames import bench_static_transforms, write_static_transforms
 from rig.record.recorder import Recorder, TimeAnchor
 from rig.session.metadata import attach_session_files, package_versions, session_metadata
 
@@ -59,6 +60,7 @@ class SessionRunner:
     :param faults: sim faults to inject (:class:`sim.faults.Fault`).
     :param progress: called with a :class:`Progress` at every phase change and every 0.1 s of session time.
     :param tags: extra key → value pairs recorded in the parameters (e.g. ``environment``).
+    :param live: a live view (:class:`rig.live.LiveServer`) the recorder feeds as it writes.
     """
 
     def __init__(
@@ -75,8 +77,10 @@ class SessionRunner:
         progress: Callable[[Progress], None] | None = None,
         tags: Mapping[str, Any] | None = None,
         name: str | None = None,
+        live: Any = None,
     ):
         self.protocol = protocol
+        self.live = live
         self.bench = bench.simulated() if sim else bench
         self.sim = self.bench.all_sim
         self.seed, self.camera, self.faults = int(seed), camera, list(faults)
@@ -178,9 +182,14 @@ class SessionRunner:
             faults=self.faults,
             versions=package_versions(),
         )
-        self.rec = Recorder(self.path, metadata=metadata, anchor=anchor, block_when_full=self.sim)
+        self.rec = Recorder(
+            self.path, metadata=metadata, anchor=anchor, block_when_full=self.sim, live=self.live
+        )
         self.rec.open()
         attach_session_files(self.rec, self.protocol, b)
+        write_static_transforms(
+            self.rec, bench_static_transforms(b, self.world), t_host_ns=self.clock.now_ns()
+        )
         for dev in self.devices.values():
             self.rec.attach(dev)
         for role in ("ft", "arm", "regulator"):

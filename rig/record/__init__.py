@@ -1,5 +1,5 @@
-"""Recording sessions to MCAP: the recorder, message types, image storage, clock models, crash recovery,
-and the one tolerant reading path every reader of a torn or damaged file goes through.
+"""Recording sessions to MCAP: the recorder, message types, image storage, clock models, frames, crash
+recovery, and the one tolerant reading path every reader of a torn or damaged file goes through.
 
 Names are imported on first use (PEP 562), so importing the package stays light and
 cannot create import cycles between the bench packages.
@@ -48,6 +48,12 @@ _WHERE = {
     "decode_image": "rig.record.image_codec",
     "encode_image": "rig.record.image_codec",
     "TimeAnchor": "rig.record.recorder",
+    "TF_STATIC_TOPIC": "rig.record.frames",
+    "bench_static_transforms": "rig.record.frames",
+    "static_transforms": "rig.record.frames",
+    "write_static_transforms": "rig.record.frames",
+    "LiveSink": "rig.record.live_tee",
+    "Ros2TeeWriter": "rig.record.live_tee",
     "Recorder": "rig.record.recorder",
     "RecoveryReport": "rig.record.recover",
     "is_closed": "rig.record.recover",

@@ -23,6 +23,12 @@ _BASE: dict[str, str] = {
     "geometry_msgs/WrenchStamped": "std_msgs/Header header\ngeometry_msgs/Wrench wrench",
     "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation",
     "geometry_msgs/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose",
+    "geometry_msgs/Transform": "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation",
+    "geometry_msgs/TransformStamped": (
+        "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform"
+    ),
+    "geometry_msgs/Vector3Stamped": "std_msgs/Header header\ngeometry_msgs/Vector3 vector",
+    "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms",
     "sensor_msgs/JointState": (
         "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort"
     ),
@@ -154,6 +160,41 @@ def pose_msg(s: ArmStateSample, t_ns: int) -> dict[str, Any]:
         "pose": {"position": {"x": x / 1000.0, "y": y / 1000.0, "z": z / 1000.0},
                  "orientation": euler_deg_to_quat(rx, ry, rz)},
     }
+
+
+def transform_msg(parent: str, child: str, t_ns: int, translation_m: Any, rotation: dict[str, float]
+                  ) -> dict[str, Any]:
+    """A geometry_msgs/TransformStamped: ``child``'s pose in ``parent`` (m, quaternion x y z w)."""
+    x, y, z = (float(v) for v in translation_m)
+    return {"header": header(t_ns, parent), "child_frame_id": child,
+            "transform": {"translation": {"x": x, "y": y, "z": z}, "rotation": rotation}}
+
+
+def matrix_to_quat(rot: Any) -> dict[str, float]:
+    """A 3×3 rotation matrix to a unit quaternion dict (x, y, z, w); Shepperd's method, stable near 180°."""
+    m = [[float(rot[i][j]) for j in range(3)] for i in range(3)]
+    tr = m[0][0] + m[1][1] + m[2][2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x, y, z = s / 4, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s
+    elif m[0][0] > m[1][1] and m[0][0] > m[2][2]:
+        s = math.sqrt(1.0 + m[0][0] - m[1][1] - m[2][2]) * 2
+        w, x, y, z = (m[2][1] - m[1][2]) / s, s / 4, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s
+    elif m[1][1] > m[2][2]:
+        s = math.sqrt(1.0 + m[1][1] - m[0][0] - m[2][2]) * 2
+        w, x, y, z = (m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, s / 4, (m[1][2] + m[2][1]) / s
+    else:
+        s = math.sqrt(1.0 + m[2][2] - m[0][0] - m[1][1]) * 2
+        w, x, y, z = (m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, s / 4
+    sign = -1.0 if w < 0 else 1.0  # q and -q are one rotation: keep w >= 0
+    return {"x": sign * x, "y": sign * y, "z": sign * z, "w": sign * w}
+
+
+def flange_tf_msg(s: ArmStateSample, t_ns: int) -> dict[str, Any]:
+    """tf2_msgs/TFMessage with the flange in the arm base frame (the same pose as ``pose_msg``)."""
+    x, y, z, rx, ry, rz = s.pose
+    tf = transform_msg("base", "flange", t_ns, (x / 1000.0, y / 1000.0, z / 1000.0), euler_deg_to_quat(rx, ry, rz))
+    return {"transforms": [tf]}
 
 
 def command_msg(s: CommandRecord, device: str, t_ns: int) -> dict[str, Any]:

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType
-from mcap_ros2.writer import Writer as Ros2Writer
 
 from drivers.base import (
     ArmStateSample,
@@ -39,6 +38,7 @@ from drivers.base import (
 from rig.errors import RecorderError
 from rig.record import messages as msgs
 from rig.record.clockonline import OnlineClock
+from rig.record.live_tee import LiveSink, Ros2TeeWriter
 from rig.record.recover import marker_path
 
 #: Message type of each topic suffix the recorder writes.
@@ -55,6 +55,7 @@ TOPIC_TYPES: dict[str, str] = {
     "command": "surgebench_msgs/msg/Command",
     "events": "surgebench_msgs/msg/Event",
     "clock": "surgebench_msgs/msg/ClockPair",
+    "tf": "tf2_msgs/msg/TFMessage",
 }
 
 EVENTS_TOPIC = "/session/events"
@@ -111,6 +112,8 @@ class Recorder:
         of real (noisy) scenes needs ``lz4`` or ``none`` on a 2-core machine (bench/bench_camera_storage.py).
     :param max_queue_bytes: bound on image bytes waiting for the writer; beyond it frames are dropped
         (counted) instead of exhausting memory.
+    :param live: a live view (:class:`~rig.live.LiveServer`) given each message's CDR bytes as written and
+        each frame as it arrives, without waiting; its counts go into ``recorder_stats`` (``live``).
     """
 
     def __init__(
@@ -130,6 +133,7 @@ class Recorder:
         opener: Callable[[Path], Any] | None = None,
         compression: str = "zstd",
         max_queue_bytes: int = 512 * 1024 * 1024,
+        live: LiveSink | None = None,
     ):
         self.path = Path(path)
         self.anchor = anchor or TimeAnchor.now()
@@ -157,10 +161,11 @@ class Recorder:
         self.last_encode_error = ""
         self.error: BaseException | None = None
         self._schemas: dict[str, Any] = {}
+        self._live = live
         self._attachments: list[tuple[str, bytes, str]] = []
         self._late_metadata: dict[str, dict[str, str]] = {}
         self._thread: threading.Thread | None = None
-        self._writer: Ros2Writer | None = None
+        self._writer: Ros2TeeWriter | None = None
         self._file = None
         self._closed = False
         self._first_log: int | None = None
@@ -178,7 +183,7 @@ class Recorder:
             marker_path(self.path).write_text(json.dumps({"pid": os.getpid(), "started_utc_ns": self.anchor.utc_ns}))
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot create ({exc.strerror or exc})") from None
-        self._writer = Ros2Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
+        self._writer = Ros2TeeWriter(self._file, chunk_size=self._chunk_size, compression=self._compression)
         anchor = {"monotonic_ns": str(self.anchor.monotonic_ns), "utc_ns": str(self.anchor.utc_ns),
                   "flush_interval_s": str(self.flush_interval_s)}
         self._writer._writer.add_metadata("time_anchor", anchor)
@@ -215,6 +220,9 @@ class Recorder:
                     "encode_errors": json.dumps(dict(self.encode_errors), sort_keys=True),
                     "last_encode_error": self.last_encode_error,
                 }
+                if self._live is not None:
+                    self._live.flush()
+                    stats["live"] = json.dumps(self._live.stats(), sort_keys=True)
                 writer._writer.add_metadata("recorder_stats", stats)
                 writer._writer.add_metadata("clock_models", {
                     name: json.dumps({"latency_ns": c.latency_ns, "resets": c.resets,
@@ -274,6 +282,7 @@ class Recorder:
             self._put(f"{base}/state", "state", msgs.arm_state_msg(sample, t_cap), t_log, t_cap, seq)
             self._put(f"{base}/joints", "joints", msgs.joint_state_msg(sample, t_cap), t_log, t_cap, seq)
             self._put(f"{base}/pose", "pose", msgs.pose_msg(sample, t_cap), t_log, t_cap, seq)
+            self._put("/tf", "tf", msgs.flange_tf_msg(sample, t_cap), t_log, t_cap, seq)
         elif isinstance(sample, PressureSample):
             suffix = "setpoint" if sample.kind == "setpoint" else "pressure"
             self._put(f"{base}/{suffix}", suffix, msgs.pressure_msg(sample, t_cap), t_log, t_cap, seq)
@@ -318,6 +327,8 @@ class Recorder:
         if k is not None:
             info = msgs.camera_info_msg(width, height, k, t_cap, distortion=sample.meta.get("D"))
             self._put(f"{base}/info", "info", info, t_log, t_cap, seq)
+        if self._live is not None:  # the live view gets its own (downscaled JPEG) copy of the frame
+            self._live.offer_image(f"{base}/color/compressed", image, stamp_ns=t_cap, log_time=t_log)
         if self._image_encoder is not None:
             encoder = self._image_encoder
 
@@ -410,14 +421,16 @@ class Recorder:
                     self.error = exc
                 last_flush = time.monotonic()
 
-    def _write(self, writer: Ros2Writer, item: _Item) -> None:
+    def _write(self, writer: Ros2TeeWriter, item: _Item) -> None:
         schema = self._schemas.get(item.schema)
         if schema is None:
             schema = writer.register_msgdef(item.schema, msgs.msgdef(item.schema))
             self._schemas[item.schema] = schema
         message = item.message() if callable(item.message) else item.message
-        writer.write_message(item.topic, schema, message, log_time=item.log_time,
-                             publish_time=item.publish_time, sequence=item.sequence)
+        data = writer.write_message(item.topic, schema, message, log_time=item.log_time,
+                                    publish_time=item.publish_time, sequence=item.sequence)
+        if self._live is not None and not item.nbytes:  # frames went to the live view as they arrived
+            self._live.offer(item.topic, item.schema, schema.data, data, item.log_time)
         self.counts[item.topic] += 1
         if self._first_log is None:
             self._first_log = item.log_time

@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from rig.errors import UserError
+from rig.record.frames import static_transforms, world_camera_pose, write_static_transforms
+from rig.record.live_tee import LiveSink
 from rig.record.recorder import Recorder, TimeAnchor
 from rig.session.metadata import package_versions
 from sim.phantom import HOME_POSE, SLAB_TOP_M, TOOL_LENGTH_M, PhantomConfig
@@ -84,8 +86,9 @@ def _contact_flange_z_mm() -> float:
 
 
 def run_poke_session(out: str | Path, config: PokeSessionConfig | None = None, *,
-                     progress: Callable[[float, float, str], None] | None = None) -> SessionSummary:
-    """Run the skeleton session in sim and record it to ``out`` (an .mcap path)."""
+                     progress: Callable[[float, float, str], None] | None = None,
+                     live: LiveSink | None = None) -> SessionSummary:
+    """Run the skeleton session in sim and record it to ``out`` (an .mcap path); ``live`` watches it."""
     cfg = config or PokeSessionConfig()
     wall0 = time.perf_counter()
     world = SimWorld(cfg.phantom, render=True)
@@ -101,10 +104,12 @@ def run_poke_session(out: str | Path, config: PokeSessionConfig | None = None, *
     }
     anchor = TimeAnchor(monotonic_ns=0, utc_ns=time.time_ns())
     phases: list[tuple[float, str]] = []
-    rec = Recorder(out, metadata=metadata, anchor=anchor, block_when_full=True,
+    rec = Recorder(out, metadata=metadata, anchor=anchor, block_when_full=True, live=live,
                    clock_latency_ns={name: model.latency_ns for name, model in timing.items()})
     rec.open()
     try:
+        frames = static_transforms(tool_length_m=TOOL_LENGTH_M, t_base_cam=world_camera_pose(world))
+        write_static_transforms(rec, frames, t_host_ns=world.now_ns())
         for device in devices:
             rec.attach(device)
             device.connect()

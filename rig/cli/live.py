@@ -18,7 +18,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_live_arguments", "add_parser", "layout_path", "start_live"]
+__all__ = [
+    "add_estimate_arguments",
+    "add_live_arguments",
+    "add_parser",
+    "layout_path",
+    "live_sink",
+    "start_live",
+]
 
 
 def add_live_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,6 +39,33 @@ def add_live_arguments(p: argparse.ArgumentParser) -> None:
                    help="quality of the live JPEG frames, 1-100 (default: %(default)s)")  # fmt: skip
     g.add_argument("--live-backlog", type=int, default=1024, metavar="N",
                    help="messages buffered per client before a slow client loses its oldest (default: %(default)s)")  # fmt: skip
+
+
+def add_estimate_arguments(p: argparse.ArgumentParser) -> None:
+    """Add ``--modes`` and ``--roi``: the live force estimate on ``/surgemod/force``."""
+    g = p.add_argument_group("live force estimate (/surgemod/force, recorded and live)")
+    g.add_argument(
+        "--modes", metavar="MODES.npz", help="modes file from `surgemod modes`: estimate the force live"
+    )
+    g.add_argument("--roi", metavar="x,y,w,h", help="contact region in pixels, as `surgemod estimate --roi`")
+
+
+def live_sink(args: argparse.Namespace, server: Any, *, sim: bool) -> Any:
+    """What the recorder feeds: the server, the live estimate (``--modes``/``--roi``), both, or None.
+
+    ``sim``: the estimate may make the (free-running) session wait, so it sees every frame.
+    """
+    modes, roi = getattr(args, "modes", None), getattr(args, "roi", None)
+    if (modes is None) != (roi is None):
+        from rig.errors import UserError
+
+        raise UserError("the live estimate needs both --modes and --roi")
+    if modes is None:
+        return server
+    from rig.live.estimate import LiveEstimate, LiveTee
+
+    estimate = LiveEstimate(modes, roi, block_when_full=sim)
+    return estimate if server is None else LiveTee(server, estimate)
 
 
 def start_live(args: argparse.Namespace, *, replay: bool = False) -> Any:

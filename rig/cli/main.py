@@ -64,7 +64,7 @@ def _progress_printer(enabled: bool) -> Callable[[float, float, str], None] | No
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from rig.cli.live import start_live
+    from rig.cli.live import live_sink, start_live
     from rig.errors import UserError
     from rig.record.sim_session import PokeSessionConfig, run_poke_session
     from rig.session.inspect import inspect_session
@@ -77,7 +77,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     live = start_live(args)  # first: a port in use stops here, before any file or device
     warn_unclosed(out.parent)
     try:
-        summary = run_poke_session(out, cfg, progress=_progress_printer(not args.quiet), live=live)
+        sink = live_sink(args, live, sim=True)
+        summary = run_poke_session(out, cfg, progress=_progress_printer(not args.quiet), live=sink)
     finally:
         if live is not None:
             live.close()
@@ -135,7 +136,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rig.cli.live import add_live_arguments
+    from rig.cli.live import add_estimate_arguments, add_live_arguments
 
     parser = argparse.ArgumentParser(
         prog="rig", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -166,6 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=out_file, help="output .mcap path")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_live_arguments(p)
+    add_estimate_arguments(p)
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("inspect", help="list topics, message counts, rates and duration of a session",

@@ -65,7 +65,7 @@ class ProgressPrinter:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from rig.bench_config import load_bench_config
-    from rig.cli.live import start_live
+    from rig.cli.live import live_sink, start_live
     from rig.errors import UserError
     from rig.protocol.files import load_protocol, shipped_protocols
     from rig.protocol.run import run_protocol
@@ -99,7 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             progress=None if args.quiet else ProgressPrinter(),
             name=args.name,
             handle_signals=True,
-            live=live,
+            live=live_sink(args, live, sim=sim),
         )
     finally:
         if live is not None:
@@ -131,7 +131,7 @@ def cmd_sessions(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers: Any) -> None:
     """Add ``rig run`` and ``rig sessions`` to the ``rig`` command line."""
-    from rig.cli.live import add_live_arguments
+    from rig.cli.live import add_estimate_arguments, add_live_arguments
 
     p = subparsers.add_parser(
         "run",
@@ -161,6 +161,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--list", action="store_true", help="list the shipped protocols and exit")
     add_live_arguments(p)
+    add_estimate_arguments(p)
     p.set_defaults(func=cmd_run)
 
     p = subparsers.add_parser(

@@ -28,7 +28,11 @@ class LiveSink(Protocol):
         """One camera frame (H, W, 3) uint8 RGB as it arrives, for the view's own (JPEG) channel."""
 
     def flush(self, timeout_s: float = 2.0) -> bool:
-        """Wait a little for what is queued; called once, when the session closes."""
+        """Finish what is queued (a little wait); called once, as the session closes, before its last write.
+
+        A sink that also has ``attach_recorder(rec)`` is given the recorder when it opens, to write
+        what it computes (the live force estimate) back into the session.
+        """
 
     def stats(self) -> dict[str, Any]:
         """Counts for the session's ``recorder_stats`` (published, dropped, per client)."""

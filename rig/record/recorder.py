@@ -55,7 +55,7 @@ TOPIC_TYPES: dict[str, str] = {
     "command": "surgebench_msgs/msg/Command",
     "events": "surgebench_msgs/msg/Event",
     "clock": "surgebench_msgs/msg/ClockPair",
-    "tf": "tf2_msgs/msg/TFMessage",
+    "tf": "tf2_msgs/msg/TFMessage", "force": "geometry_msgs/msg/Vector3Stamped",  # frames; the live estimate
 }
 
 EVENTS_TOPIC = "/session/events"
@@ -112,8 +112,7 @@ class Recorder:
         of real (noisy) scenes needs ``lz4`` or ``none`` on a 2-core machine (bench/bench_camera_storage.py).
     :param max_queue_bytes: bound on image bytes waiting for the writer; beyond it frames are dropped
         (counted) instead of exhausting memory.
-    :param live: a live view (:class:`~rig.live.LiveServer`) given each message's CDR bytes as written and
-        each frame as it arrives, without waiting; its counts go into ``recorder_stats`` (``live``).
+    :param live: a live view (:mod:`rig.live`), handed CDR bytes and frames without waiting; stats in ``live``.
     """
 
     def __init__(
@@ -193,6 +192,8 @@ class Recorder:
         self._file.flush()
         self._thread = threading.Thread(target=self._run, name=f"recorder:{self.path.name}", daemon=True)
         self._thread.start()
+        if hasattr(self._live, "attach_recorder"):  # a live estimate writes its forces back through us
+            self._live.attach_recorder(self)
         return self
 
     def __enter__(self) -> Recorder:
@@ -205,6 +206,8 @@ class Recorder:
         """Drain the queue, write counters and attachments, and finish the file (idempotent)."""
         if self._closed or self._thread is None:
             return
+        if self._live is not None:
+            self._live.flush()  # what the live view still computes (forces) is queued before the end
         self._closed = True
         self._queue.put(_STOP)
         self._thread.join()
@@ -221,7 +224,6 @@ class Recorder:
                     "last_encode_error": self.last_encode_error,
                 }
                 if self._live is not None:
-                    self._live.flush()
                     stats["live"] = json.dumps(self._live.stats(), sort_keys=True)
                 writer._writer.add_metadata("recorder_stats", stats)
                 writer._writer.add_metadata("clock_models", {

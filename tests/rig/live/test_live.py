@@ -52,18 +52,18 @@ def _rate_hz(log_times: list[int]) -> float:
     return (len(log_times) - 1) / ((log_times[-1] - log_times[0]) / 1e9)
 
 
-def _run_live(argv: list[str], tmp: Path, name: str, *, stall_after: int = -1, stall_ms: int = 0):
-    """Run a ``rig`` command with ``--live 127.0.0.1:0``, connect a client to the URL it prints;
-    returns its stdout and what the client saw."""
+def _run_live(argv: list[str], tmp: Path, name: str, *, stalls: tuple[tuple[int, int], ...] = ((-1, 0),)):
+    """Run a ``rig`` command with ``--live 127.0.0.1:0`` and connect one client per ``(stall_after,
+    stall_ms)`` to the URL it prints; returns its stdout and what each client saw."""
     stdout_path = tmp / f"{name}.stdout"
     with open(stdout_path, "w") as stdout:
         proc = subprocess.Popen([sys.executable, "-m", "rig.cli.main", *argv, "--live", "127.0.0.1:0"],
                                 stdout=stdout, stderr=subprocess.PIPE, text=True)  # fmt: skip
     watch = StderrWatch(proc)
     try:
-        client = start_client(
-            watch.url(), tmp / f"{name}.client.json", stall_after=stall_after, stall_ms=stall_ms
-        )
+        url = watch.url()
+        clients = [start_client(url, tmp / f"{name}.client{i}.json", stall_after=after, stall_ms=ms)
+                   for i, (after, ms) in enumerate(stalls)]  # fmt: skip
         proc.wait(timeout=300)
         stderr = watch.text()
     finally:
@@ -72,28 +72,23 @@ def _run_live(argv: list[str], tmp: Path, name: str, *, stall_after: int = -1, s
             proc.wait()
         proc.stderr.close()
     assert proc.returncode == 0, stderr
-    return stdout_path.read_text(), client.result()
-
-
-def _run_watched(tmp: Path, name: str, *extra: str, stall_after: int = -1, stall_ms: int = 0):
-    out = tmp / f"{name}.mcap"
-    _, live = _run_live(
-        [*RECORD, "--out", str(out), *extra], tmp, name, stall_after=stall_after, stall_ms=stall_ms
-    )
-    return out, live
+    return stdout_path.read_text(), [c.result() for c in clients]
 
 
 @pytest.fixture(scope="module")
 def watched(tmp_path_factory):
-    """One simulated session watched by a client that reads everything (a large per-client backlog)."""
+    """One simulated session watched by two clients: one reads everything (a large per-client
+    backlog), the other stops reading for 5 s after its first 50 messages."""
     tmp = tmp_path_factory.mktemp("live")
-    out, live = _run_watched(tmp, "watched", "--live-backlog", "100000")
-    return out, live
+    out = tmp / "watched.mcap"
+    _, (live, stalled) = _run_live([*RECORD, "--out", str(out), "--live-backlog", "100000"], tmp, "watched",
+                                   stalls=((-1, 0), (50, 5000)))  # fmt: skip
+    return out, live, stalled
 
 
 @pytest.mark.slow
 def test_foxglove_client_sees_the_files_topics_schemas_bytes_and_rates(watched):
-    out, live = watched
+    out, live, _ = watched
     channels, messages, _ = _file_messages(out)
     assert live["protocol"] in ("foxglove.sdk.v1", "foxglove.websocket.v1")
     assert live["errors"] == []  # every message decoded with its advertised schema
@@ -133,21 +128,32 @@ def test_foxglove_client_sees_the_files_topics_schemas_bytes_and_rates(watched):
     assert all(m["format"] == "jpeg" and (m["w"], m["h"]) == (320, 240) for m in frames)  # 640×480 downscaled
 
 
+#: device streams of the 3 s simulated session and their rates (PokeSessionConfig defaults)
+DEVICE_STREAMS = {"/ft/wrench": 300, "/camera/color": 30, "/arm/state": 100, "/regulator/pressure": 50}
+
+
 @pytest.mark.slow
-def test_client_that_stops_reading_for_5_s_costs_the_recording_no_message(watched, tmp_path):
-    reference, _ = watched
-    out, live = _run_watched(tmp_path, "stalled", stall_after=50, stall_ms=5000)
-    assert live["stalled_ms"] >= 5000
-    _, ref_messages, _ = _file_messages(reference)
-    _, messages, meta = _file_messages(out)
-    # the same simulated session: every topic holds exactly as many messages as the reference run's
-    assert {t: len(m) for t, m in messages.items()} == {t: len(m) for t, m in ref_messages.items()}
+def test_client_that_stops_reading_for_5_s_costs_the_recording_no_message(watched):
+    out, _, stalled = watched
+    assert stalled["stalled_ms"] >= 5000 and stalled["messages"]  # it really stopped, then read again
+    with open(out, "rb") as f:
+        seqs: dict[str, list[int]] = {}
+        for _, channel, message in make_reader(f).iter_messages(topics=list(DEVICE_STREAMS)):
+            seqs.setdefault(channel.topic, []).append(message.sequence)
+        f.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    # every sample of every device is in the file: sequence numbers 0..N-1, N = seconds × rate + 1
+    for topic, rate_hz in DEVICE_STREAMS.items():
+        assert seqs[topic] == list(range(int(SECONDS) * rate_hz + 1)), topic
     stats = meta["recorder_stats"]
     assert stats["dropped_total"] == "0"
+    _, messages, _ = _file_messages(out)
+    assert json.loads(stats["messages"]) == {t: len(m) for t, m in messages.items()}
     live_stats = json.loads(stats["live"])  # the live view's own counts travel with the session
-    assert len(live_stats["clients"]) == 1
-    (client,) = live_stats["clients"].values()
-    assert client["sent"] > 0 and {"dropped", "dropped_by_topic"} <= set(client)
+    assert len(live_stats["clients"]) == 2
+    assert all(
+        c["sent"] > 0 and {"dropped", "dropped_by_topic"} <= set(c) for c in live_stats["clients"].values()
+    )
 
 
 def _busy_port() -> socket.socket:
@@ -213,8 +219,8 @@ def test_every_recording_command_refuses_a_port_in_use_before_starting(tmp_path,
 
 @pytest.mark.slow
 def test_rig_live_replays_a_session_to_a_foxglove_client(watched, tmp_path):
-    recorded, _ = watched
-    out, live = _run_live(
+    recorded, _, _ = watched
+    out, (live,) = _run_live(
         ["live", str(recorded), "--speed", "4", "--live-backlog", "100000"], tmp_path, "replay"
     )
     channels, messages, _ = _file_messages(recorded)
@@ -236,7 +242,7 @@ def test_rig_live_replays_a_session_to_a_foxglove_client(watched, tmp_path):
 def test_the_file_carries_the_frames_foxglove_draws_in_3d(watched):
     from mcap_ros2.decoder import DecoderFactory
 
-    recorded, live = watched
+    recorded, live, _ = watched
     with open(recorded, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         got: dict[str, list] = {}

@@ -1,0 +1,188 @@
+"""The live force estimate: SurgeMOD beside the recorder, ``/surgemod/force`` per frame, recorded and live.
+
+The recorder hands every camera frame (with its capture stamp) to :class:`LiveEstimate`, which runs
+the same streaming path as ``surgemod estimate`` on its own thread: frame 0 is the rest reference,
+flow → filtering → mask (:func:`surgemod.displacement.iter_displacements` on a clip fed from a
+queue), then the ROI solve of every frame (method A is per frame). Each force is written back
+through the recorder as ``geometry_msgs/msg/Vector3Stamped`` (x = u right, y = v up, z = 0: no
+depth yet) stamped with the frame's capture time, so the file and the live view hold the same
+numbers ``surgemod estimate`` computes from the file afterwards.
+
+In a simulated session the frame queue waits (nothing is lost, the estimate equals the offline one
+frame by frame); on a real bench a full queue drops the frame (counted), and since the flow is
+warm-started from the previous frame, a dropped frame makes the following estimates differ slightly
+from the offline ones.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.errors import UserError
+
+__all__ = ["FORCE_TOPIC", "LiveEstimate", "LiveTee"]
+
+FORCE_TOPIC = "/surgemod/force"
+#: the live clip's length bound (its times are placeholders; the stamps come with the frames)
+MAX_FRAMES = 1_000_000
+_END = object()
+
+
+class LiveEstimate:
+    """Streaming SurgeMOD force estimate on the recorder's camera frames.
+
+    :param modes_path: a modes file from ``surgemod modes`` (its organ mask fixes the frame size).
+    :param roi: ``x,y,w,h`` box or ``x1,y1;x2,y2;...`` polygon in pixels, as ``surgemod estimate --roi``.
+    :param block_when_full: wait for the estimator instead of dropping frames (simulation).
+    :param queue_frames: frames waiting for the estimator before new ones are dropped.
+    :param camera_topic: whose frames to estimate on (``<camera>/color/compressed`` as offered).
+    """
+
+    def __init__(self, modes_path: str | Path, roi: str, *, block_when_full: bool = False,
+                 queue_frames: int = 64, camera_topic: str = "/camera/color/compressed"):  # fmt: skip
+        from surgemod.errors import EstimatorError
+        from surgemod.masks import Roi
+        from surgemod.modes import ModeBasis
+        from surgemod.pipeline import EstimateConfig
+        from surgemod.solve import roi_system
+
+        try:
+            self.modes = ModeBasis.load(modes_path)
+            self.roi = Roi.parse(roi)
+            self.system = roi_system(
+                self.modes, self.roi.pixels_in(self.modes.mask), area_px=self.roi.area_px
+            )
+        except (EstimatorError, ValueError) as exc:
+            raise UserError(f"live estimate: {exc}") from None
+        self.config = EstimateConfig()  # the defaults of `surgemod estimate`
+        self.camera_topic = camera_topic
+        self._block = block_when_full
+        self._frames: queue.Queue[Any] = queue.Queue(maxsize=queue_frames)
+        self._stamps: list[tuple[int, int]] = []
+        self._rec: Any = None
+        self._thread: threading.Thread | None = None
+        self.estimated = 0
+        self.dropped = 0
+        self.error = ""
+
+    # ------------------------------------------------------------------ LiveSink
+    def attach_recorder(self, rec: Any) -> None:
+        """Write the forces through ``rec`` (called by the recorder when it opens); starts the thread."""
+        self._rec = rec
+        self._thread = threading.Thread(target=self._run, name="live:estimate", daemon=True)
+        self._thread.start()
+
+    def offer(self, topic: str, schema_name: str, schema_text: bytes, data: bytes, log_time: int) -> None:
+        """Recorded messages are not the estimator's business."""
+
+    def offer_image(self, topic: str, image: np.ndarray, *, stamp_ns: int, log_time: int, **_: Any) -> None:
+        """Queue one frame (capture stamp, UTC ns) for the estimate."""
+        if topic != self.camera_topic or self._thread is None:
+            return
+        item = (image, int(stamp_ns), int(log_time))
+        if self._block:
+            self._frames.put(item)
+            return
+        try:
+            self._frames.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def flush(self, timeout_s: float = 2.0) -> bool:
+        """End the clip and wait (``timeout_s``, longer when blocking) for the last estimates."""
+        if self._thread is None:
+            return True
+        try:
+            self._frames.put(_END, timeout=None if self._block else timeout_s)
+        except queue.Full:
+            return False
+        self._thread.join(None if self._block else timeout_s)
+        return not self._thread.is_alive()
+
+    def stats(self) -> dict[str, Any]:
+        """Frames estimated and dropped, and the error that stopped the estimate, if any."""
+        return {"estimated": self.estimated, "dropped": self.dropped, "error": self.error}
+
+    # ------------------------------------------------------------------ estimator thread
+    def _source(self, start: int, stop: int) -> Iterator[np.ndarray]:
+        while True:
+            item = self._frames.get()
+            if item is _END:
+                return
+            image, stamp, log_time = item
+            self._stamps.append((stamp, log_time))
+            yield image
+
+    def _run(self) -> None:
+        from surgemod.clip import Clip
+        from surgemod.displacement import iter_displacements
+        from surgemod.errors import EstimatorError, InputFileError
+        from surgemod.solve import solve_contact_force
+
+        h, w = self.modes.mask.shape
+        clip = Clip(frames=self._source, t_ns=np.arange(MAX_FRAMES, dtype=np.int64), fps=float(self.modes.fps),
+                    frame_hw=(int(h), int(w)), source="live camera")  # fmt: skip
+        cfg = self.config
+        try:
+            for d in iter_displacements(clip, self.modes.mask, flow=cfg.flow, filtering=cfg.filtering):
+                x_roi = d.x[self.system.rows][None, :]
+                cf = solve_contact_force(x_roi, self.system, fps=clip.fps, config=cfg.solve)
+                stamp, log_time = self._stamps[d.index]
+                self._write(float(cf.u[0]), float(cf.v[0]), stamp, log_time, d.index)
+                self.estimated += 1
+        except InputFileError as exc:  # the session ended: fewer frames than the clip's bound
+            if len(self._stamps) != self.estimated:
+                self.error = str(exc)
+        except EstimatorError as exc:  # a frame that does not fit the modes, say
+            self.error = str(exc)
+        finally:
+            while not self._frames.empty():  # never leave a blocked recorder behind
+                self._frames.get_nowait()
+
+    def _write(self, u: float, v: float, stamp_utc: int, log_utc: int, index: int) -> None:
+        from rig.record import messages as msgs
+
+        rec = self._rec
+        msg = {"header": msgs.header(stamp_utc, "camera"), "vector": {"x": u, "y": v, "z": 0.0}}
+        to_host = rec.anchor.monotonic_ns - rec.anchor.utc_ns
+        rec.write_raw(FORCE_TOPIC, "force", msg, t_host_ns=log_utc + to_host, t_capture_ns=stamp_utc + to_host,
+                      seq=index)  # fmt: skip
+
+
+class LiveTee:
+    """Several live sinks as one (the server and the estimator); stats are the first one's plus the others'."""
+
+    def __init__(self, *sinks: Any):
+        self.sinks = [s for s in sinks if s is not None]
+
+    def attach_recorder(self, rec: Any) -> None:
+        for s in self.sinks:
+            if hasattr(s, "attach_recorder"):
+                s.attach_recorder(rec)
+
+    def offer(self, *args: Any, **kw: Any) -> None:
+        for s in self.sinks:
+            s.offer(*args, **kw)
+
+    def offer_image(self, *args: Any, **kw: Any) -> None:
+        for s in self.sinks:
+            s.offer_image(*args, **kw)
+
+    def flush(self, timeout_s: float = 2.0) -> bool:
+        return all([s.flush(timeout_s) for s in self.sinks])
+
+    def stats(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for s in self.sinks:
+            key = "estimate" if isinstance(s, LiveEstimate) else None
+            if key:
+                out[key] = s.stats()
+            else:
+                out.update(s.stats())
+        return out

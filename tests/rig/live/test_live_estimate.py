@@ -1,0 +1,81 @@
+"""The live force estimate (``--modes``/``--roi``) equals ``surgemod estimate`` on the recorded file.
+
+A small simulated session (160×120 camera, so the flow is cheap) is recorded with the live estimate
+and the live server beside the recorder; then ``surgemod estimate`` runs on the file. Every frame's
+``/surgemod/force`` (u, v, capture stamp) must equal the offline estimate's row for that frame.
+The modes are a seeded random orthonormal basis on a box mask: equality does not need physical modes.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+HW = (120, 160)
+ROI = "70,50,16,16"
+
+
+def _synthetic_modes(path, *, k: int = 6):
+    from surgemod.modes import ModeBasis
+
+    mask = np.zeros(HW, bool)
+    mask[30:90, 40:120] = True
+    n = int(mask.sum())
+    phi, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((2 * n, k)))
+    ModeBasis(
+        phi=phi.astype(np.float32), mask=mask, bins=np.arange(1, k + 1), freqs_hz=np.arange(1, k + 1) * 0.5,
+        spectrum_freqs_hz=np.linspace(0, 15, 61), power=np.ones(61), fps=30.0, n_frames=120, window="hann",
+        selection="peaks", components="uv", ref_frame=np.zeros((*HW, 3), np.uint8),
+    ).save(path)  # fmt: skip
+    return path
+
+
+@pytest.mark.slow
+def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
+    from rig.live import LiveConfig, LiveServer
+    from rig.live.estimate import FORCE_TOPIC, LiveEstimate, LiveTee
+    from rig.record.sim_session import PokeSessionConfig, run_poke_session
+    from sim.phantom import PhantomConfig
+    from surgemod.cli import main as surgemod_main
+    from surgemod.pipeline import read_forces_csv
+
+    modes = _synthetic_modes(tmp_path / "modes.npz")
+    out = tmp_path / "poke.mcap"
+    server = LiveServer(LiveConfig(port=0)).start()
+    estimate = LiveEstimate(modes, ROI, block_when_full=True)
+    try:
+        cfg = PokeSessionConfig(seconds=2.0, phantom=PhantomConfig(width=HW[1], height=HW[0]))
+        run_poke_session(out, cfg, live=LiveTee(server, estimate))
+    finally:
+        server.close()
+
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        live = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.vector.x, m.vector.y, m.header.frame_id)
+                for _, _, _, m in reader.iter_decoded_messages(topics=[FORCE_TOPIC])]  # fmt: skip
+        f.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    stats = json.loads(meta["recorder_stats"]["live"])
+    assert stats["estimate"] == {"estimated": len(live), "dropped": 0, "error": ""}
+    assert server.published[FORCE_TOPIC] == len(live)  # recorded and served live
+
+    csv = tmp_path / "forces.csv"
+    assert (
+        surgemod_main(
+            ["estimate", str(out), "--modes", str(modes), "--roi", ROI, "--out", str(csv), "--quiet"]
+        )
+        == 0
+    )
+    offline = read_forces_csv(csv)
+    assert len(live) == len(offline["t_ns"]) == 61  # every frame of 2 s at 30 fps, the rest frame included
+    assert [t for t, *_ in live] == offline["t_ns"].tolist()  # stamped with each frame's capture time
+    assert {fid for *_, fid in live} == {"camera"}
+    scale = max(1e-12, float(np.max(np.abs(offline["u"]))), float(np.max(np.abs(offline["v"]))))
+    # the CSV keeps 9 significant digits: equal up to that
+    np.testing.assert_allclose([u for _, u, _, _ in live], offline["u"], rtol=1e-7, atol=1e-8 * scale)
+    np.testing.assert_allclose([v for _, _, v, _ in live], offline["v"], rtol=1e-7, atol=1e-8 * scale)
+    assert np.abs(offline["u"]).max() + np.abs(offline["v"]).max() > 0  # not all zeros: the phantom moves

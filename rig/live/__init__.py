@@ -1,4 +1,4 @@
-"""Live view: a Foxglove WebSocket server fed by the recorder, and replay of recorded sessions.
+"""Live view: a Foxglove WebSocket server fed by the recorder, the live force estimate, and replay.
 
 Names are imported on first use (PEP 562), so importing the package does not load foxglove-sdk.
 """
@@ -14,6 +14,9 @@ _WHERE = {
     "parse_live_address": "rig.live.config",
     "LiveServer": "rig.live.server",
     "LiveServerError": "rig.live.server",
+    "FORCE_TOPIC": "rig.live.estimate",
+    "LiveEstimate": "rig.live.estimate",
+    "LiveTee": "rig.live.estimate",
     "ReplayReport": "rig.live.replay",
     "replay_session": "rig.live.replay",
 }

@@ -30,7 +30,8 @@ __all__ = ["LiveServer", "LiveServerError"]
 
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 #: topics whose last message a client gets when it subscribes (ROS "latched" / transient local):
-#: the fixed frames are written once, at the start, before any viewer could have subscribed
+#: the fixed frames are written once, at the start, before any viewer could have subscribed. The SDK
+#: logs to a channel's every subscriber, so viewers already there get the re-sent message again.
 LATCHED_TOPICS = frozenset({TF_STATIC_TOPIC})
 #: how long a closing server keeps sending what its per-client outboxes hold (foxglove-sdk has no
 #: "drained" signal); a client too slow for that loses the tail of its view, never the file's

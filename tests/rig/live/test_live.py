@@ -21,6 +21,8 @@ import pytest
 from foxglove_node import StderrWatch, start_client
 from mcap.reader import make_reader
 
+from rig.live.server import LATCHED_TOPICS
+
 pytestmark = [pytest.mark.subprocess]
 
 SECONDS = "3"
@@ -107,6 +109,8 @@ def test_foxglove_client_sees_the_files_topics_schemas_bytes_and_rates(watched):
             continue
         in_file = messages[topic]
         seen = [(int(m["t"]), m["md5"]) for m in got]
+        if topic in LATCHED_TOPICS:  # re-sent to every subscriber whenever a viewer joins: once is enough
+            seen = list(dict.fromkeys(seen))
         if not seen:  # a sparse topic (events, commands) may have said everything before the client came
             assert len(in_file) < 30, f"{topic}: nothing received"
             continue

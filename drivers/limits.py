@@ -10,7 +10,7 @@ import numpy as np
 from drivers.base import SafetyError
 
 
-def _tool_axis(rx: float, ry: float, rz: float) -> np.ndarray:
+def tool_axis(rx: float, ry: float, rz: float) -> np.ndarray:
     """Tool z axis in the base frame for extrinsic XYZ Euler angles in degrees (R = Rz·Ry·Rx)."""
     ax, ay, az = (math.radians(a) for a in (rx, ry, rz))
     cx, sx, cy, sy, cz, sz = math.cos(ax), math.sin(ax), math.cos(ay), math.sin(ay), math.cos(az), math.sin(az)
@@ -54,7 +54,7 @@ class MotionLimits:
                 raise SafetyError(f"{what} {axis}={value:.1f} mm is outside the workspace [{lo}, {hi}] mm")
         if not all(math.isfinite(v) for v in pose):
             raise SafetyError(f"{what} pose has a non-finite value: {tuple(pose)}")
-        cos_tilt = float(np.clip(_tool_axis(*pose[3:6]) @ _tool_axis(*self.reference_rpy_deg), -1.0, 1.0))
+        cos_tilt = float(np.clip(tool_axis(*pose[3:6]) @ tool_axis(*self.reference_rpy_deg), -1.0, 1.0))
         tilt = math.degrees(math.acos(cos_tilt))
         if tilt > self.max_tilt_deg:
             raise SafetyError(f"{what} orientation {tuple(round(v, 1) for v in pose[3:6])} deg tilts the tool "

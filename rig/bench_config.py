@@ -104,7 +104,7 @@ DRIVER_TYPES: dict[str, DriverType] = {
 #: keys a ``type = "sim"`` role accepts (they go to the sim twin)
 SIM_OPTIONS: dict[str, dict[str, type]] = {
     "ft": {"rate_hz": float, "noise_n": float},
-    "arm": {"rate_hz": float},
+    "arm": {"rate_hz": float, "servo": bool},
     "regulator": {"rate_hz": float},
     "camera": {"fps": float},
 }
@@ -132,12 +132,38 @@ class BenchGeometry:
     :param tool_length_mm: flange to tool tip along the tool axis.
     :param home_pose: the parking pose (x, y, z mm; rx, ry, rz deg), hovering above the phantom.
     :param contact_region_mm: (x_min, x_max, y_min, y_max) where the tool may touch the phantom.
+    :param arm_model: the arm's kinematics for the reach check: ``"elfin3"`` or ``"none"`` (no check).
+    :param arm_base_pose: the arm base frame's pose in the bench frame (mm, deg); [0, 0, 0, 0, 0, 0]
+        on a real Elfin bench, whose bench frame is the arm's base frame.
+    :param arm_flange_rpy_deg: rotation from a bench pose's frame to the flange frame (deg):
+        (0, 180, 0) for the sim phantom's poses (z up the rod), (0, 0, 0) on a real Elfin bench.
+    :param reach_margins: what the reach check keeps from limits and singularities, as
+        (name, value) pairs of :class:`drivers.elfin.reach.ReachMargins` fields (``joint_limit_deg``,
+        ``wrist_deg``, ``elbow_deg``, ``shoulder_mm``); unnamed ones keep their defaults.
     """
 
     surface_z_mm: float = 25.0
     tool_length_mm: float = 155.0
     home_pose: tuple[float, float, float, float, float, float] = (0.0, 0.0, 185.0, 0.0, 0.0, 0.0)
     contact_region_mm: tuple[float, float, float, float] = (-35.0, 35.0, -35.0, 35.0)
+    arm_model: str = "elfin3"
+    arm_base_pose: tuple[float, float, float, float, float, float] = (-400.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    arm_flange_rpy_deg: tuple[float, float, float] = (0.0, 180.0, 0.0)
+    reach_margins: tuple[tuple[str, float], ...] = ()
+
+    def arm_mount(self) -> Any:
+        """The :class:`drivers.elfin.reach.ArmMount` of the arm, or None when ``arm_model`` is ``"none"``."""
+        if self.arm_model == "none":
+            return None
+        from drivers.elfin.reach import ArmMount
+
+        return ArmMount(base_pose=self.arm_base_pose, flange_rpy_deg=self.arm_flange_rpy_deg)
+
+    def margins(self) -> Any:
+        """The :class:`drivers.elfin.reach.ReachMargins` the reach check keeps."""
+        from drivers.elfin.reach import ReachMargins
+
+        return ReachMargins(**dict(self.reach_margins))
 
     @property
     def contact_flange_z_mm(self) -> float:
@@ -239,8 +265,10 @@ def build_devices(bench: BenchConfig, world: Any, *, seed: int = 0, camera: bool
             devices[role] = FaultableForceTorque(world, name=role, rate_hz=o.get("rate_hz", 300.0),
                                                  noise_n=o.get("noise_n", 0.01), seed=seed)  # fmt: skip
         elif role == "arm":
+            mount = bench.geometry.arm_mount()
             devices[role] = FaultableArm(
-                world, name=role, rate_hz=o.get("rate_hz", 100.0), limits=bench.motion_limits()
+                world, name=role, rate_hz=o.get("rate_hz", 100.0), limits=bench.motion_limits(),
+                servo=bool(o.get("servo", True)), **({"mount": mount} if mount is not None else {}),
             )
         elif role == "regulator":
             devices[role] = FaultableRegulator(world, name=role, rate_hz=o.get("rate_hz", 50.0),
@@ -336,7 +364,8 @@ def _parse(data: Mapping[str, Any], *, source: str, base_dir: Path | None, text:
         expected = rest.removeprefix("expected ").rsplit(", got ", 1)[0]
         raise ProtocolError(source, key, expected, limit_values.get(key.rsplit(".", 1)[-1])) from None
 
-    geo = top.table("geometry", ["surface_z_mm", "tool_length_mm", "home_pose", "contact_region_mm"])
+    geo = top.table("geometry", ["surface_z_mm", "tool_length_mm", "home_pose", "contact_region_mm", "arm_model",
+                                 "arm_base_pose", "arm_flange_rpy_deg", "reach_margins"])
     gv: dict[str, Any] = {}
     for key in ("surface_z_mm", "tool_length_mm"):
         if geo.has(key):
@@ -348,6 +377,23 @@ def _parse(data: Mapping[str, Any], *, source: str, base_dir: Path | None, text:
         if region[0] >= region[1] or region[2] >= region[3]:
             raise geo.error("contact_region_mm", "x_min < x_max and y_min < y_max", list(region))
         gv["contact_region_mm"] = region
+    if geo.has("arm_model"):
+        gv["arm_model"] = geo.string("arm_model", choices=["elfin3", "none"])
+    if geo.has("arm_base_pose"):
+        gv["arm_base_pose"] = geo.numbers("arm_base_pose", 6, what="[x, y, z, rx, ry, rz] in mm and deg")
+    if geo.has("arm_flange_rpy_deg"):
+        gv["arm_flange_rpy_deg"] = geo.numbers("arm_flange_rpy_deg", 3, what="[rx, ry, rz] in deg")
+    if geo.has("reach_margins"):
+        keys = ["joint_limit_deg", "wrist_deg", "elbow_deg", "shoulder_mm"]
+        m = geo.table("reach_margins", keys)
+        margins = []
+        for key in keys:
+            if m.has(key):
+                value = m.number(key)
+                if value < 0:
+                    raise m.error(key, "a margin >= 0", value)
+                margins.append((key, value))
+        gv["reach_margins"] = tuple(margins)
     values["geometry"] = geometry = BenchGeometry(**gv)
     home = geometry.home_pose
     for v, lo, hi, axis in zip(
@@ -380,6 +426,9 @@ def _parse_device(source: str, role: str, raw: Mapping[str, Any]) -> DeviceSpec 
         allowed_keys = SIM_OPTIONS[role]
         t = TableReader(source, prefix, options, list(allowed_keys))
         for key in options:
+            if allowed_keys[key] is bool:
+                t.boolean(key)
+                continue
             value = t.number(key)
             if not value > 0:
                 raise t.error(key, "a number > 0", value)

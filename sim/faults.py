@@ -4,8 +4,7 @@ Each class behaves exactly like its :mod:`sim.twins` parent until a fault is inj
 
 * :class:`FaultableForceTorque`: ``spike()`` adds a load for a while, ``freeze()`` stops the stream.
 * :class:`FaultableArm`: ``trigger_error()``, ``trigger_estop()`` (inherited), ``freeze()``,
-  ``drift_to()`` (the flange runs away, bypassing the limits, as a faulty controller would), and
-  ``servo_pose()`` for streamed set-points at the control rate.
+  ``drift_to()`` (the flange runs away, bypassing the limits, as a faulty controller would).
 * :class:`FaultableRegulator`: ``runaway()`` holds the chamber at a pressure above the limit (a stuck
   valve) until :meth:`vent`.
 
@@ -15,7 +14,6 @@ played by the session runner itself (it stops checking in).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from enum import StrEnum
 
@@ -23,7 +21,6 @@ import numpy as np
 
 from drivers.base import (
     ArmStateSample,
-    CommandRecord,
     DeviceEvent,
     PressureSample,
     SafetyError,
@@ -127,26 +124,9 @@ class FaultableArm(SimArm):
         self.frozen = False
 
     def servo_pose(self, pose: tuple[float, ...], *, period_s: float) -> None:
-        """Stream one set-point: move to ``pose`` at constant speed so that it is reached in ``period_s``.
-
-        Checked against the workspace, tilt and speed limits like :meth:`move_linear`; the acceleration
-        is not limited (the set-points themselves are the smooth trajectory).
-        """
-        if self._estop or self._error_code:
-            raise SafetyError(f"{self}: motion blocked after e-stop or error; call reset() first")
-        pose = tuple(float(v) for v in pose)
-        self.limits.check_pose(pose)
-        start = self.world.commanded_pose()
-        distance = math.dist(start[:3], pose[:3])
-        speed = max(distance / period_s, 1e-3)
-        if speed > self.limits.max_speed_mm_s:
-            raise SafetyError(
-                f"{self}: servo step of {distance:.2f} mm in {period_s * 1e3:.0f} ms is "
-                f"{speed:.0f} mm/s > max {self.limits.max_speed_mm_s:g} mm/s"
-            )
-        t = self.world.now_ns()
-        self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="ServoP", args=pose))
-        self.world.move_flange(pose, speed=speed, acc=1e7)
+        if self._error_code:
+            raise SafetyError(f"{self}: motion blocked after error {self._error_code}; call reset() first")
+        super().servo_pose(pose, period_s=period_s)
 
     def move_linear(self, pose: tuple[float, ...], *, speed_mm_s: float, acc_mm_s2: float = 500.0) -> None:
         if self._error_code:

@@ -6,6 +6,8 @@ unchanged on either. Samples are emitted from the world's step loop at the twin'
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drivers.base import (
@@ -22,6 +24,8 @@ from drivers.base import (
     SafetyError,
     WrenchSample,
 )
+from drivers.elfin.kinematics import UnreachableError
+from drivers.elfin.reach import READY_DEG, SIM_MOUNT, ArmMount
 from drivers.limits import MotionLimits
 from sim.timing import TimingModel, TimingStamper
 from sim.world import SimWorld
@@ -145,20 +149,36 @@ class SimForceTorque(_Twin, ForceTorqueSensor):
 class SimArm(_Twin, Arm):
     """The arm: trapezoidal flange moves checked against motion limits; state polled at ``rate_hz``.
 
-    The twin has no joint model: ``joints_deg`` is empty and the pose is the welded tool's.
+    Joints are the Elfin 3's (:mod:`drivers.elfin.kinematics`) for the welded tool's pose, through
+    ``mount``; like the controller simulator, the twin offers servo mode (:meth:`servo_pose`), with
+    the same step check and a watchdog that stops the arm when set-points stop coming.
 
-    :param limits: workspace and speed limits; every move is checked before it starts.
+    :param limits: workspace and speed limits; every move and every servo set-point is checked first.
+    :param mount: where the arm stands in the bench frame.
+    :param servo: offer servo mode (False: the runner falls back to short moves).
+    :param servo_watchdog_s: servo mode ends (the arm stops) after this long without a set-point.
     """
 
     def __init__(self, world: SimWorld, *, name: str = "arm", rate_hz: float = 100.0,
-                 limits: MotionLimits | None = None, timing: TimingModel | None = None):
+                 limits: MotionLimits | None = None, timing: TimingModel | None = None,
+                 mount: ArmMount = SIM_MOUNT, servo: bool = True, servo_watchdog_s: float = 0.2):
         super().__init__(name)
         self.world = world
         self._set_timing(timing)
         self.rate_hz = rate_hz
         self.limits = limits or MotionLimits()
+        self.mount = mount
+        self.servo = servo
+        self.servo_watchdog_s = servo_watchdog_s
+        self._servo_last_ns: int | None = None  # last set-point's time while in servo mode
         self._seq = 0
         self._estop = False
+        self._joints: tuple[float, ...] = tuple(READY_DEG)
+        self._joints_of: tuple[float, ...] | None = None
+
+    @property
+    def can_servo(self) -> bool:
+        return self.servo
 
     def start(self) -> None:
         super().start()
@@ -173,13 +193,45 @@ class SimArm(_Twin, Arm):
         if self._estop:
             raise SafetyError(f"{self}: motion blocked after e-stop or error; call reset() first")
         self.limits.check_motion(tuple(pose), speed_mm_s=speed_mm_s, acc_mm_s2=acc_mm_s2)
+        self._servo_last_ns = None
         t = self.world.now_ns()
         self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="MoveL",
                                  args=(*pose, speed_mm_s, acc_mm_s2)))
         self.world.move_flange(tuple(pose), speed=speed_mm_s, acc=acc_mm_s2)
 
+    def servo_pose(self, pose: tuple[float, ...], *, period_s: float) -> None:
+        """Stream one set-point: move to ``pose`` at constant speed so that it is reached in ``period_s``.
+
+        Checked against the workspace, tilt and speed limits like :meth:`move_linear` (the step
+        from the last set-point over ``period_s`` is the speed); the acceleration is not limited
+        (the set-points themselves are the smooth trajectory). Recorded as ``PushServoP`` after a
+        ``StartServo`` on entering servo mode, as the Elfin driver does.
+        """
+        if not self.servo:
+            raise SafetyError(f"{self}: servo set-point refused: servo mode is off for this arm")
+        if self._estop:
+            raise SafetyError(f"{self}: motion blocked after e-stop or error; call reset() first")
+        pose = tuple(float(v) for v in pose)
+        self.limits.check_pose(pose)
+        start = self.world.commanded_pose()
+        distance = math.dist(start[:3], pose[:3])
+        speed = max(distance / period_s, 1e-3)
+        if speed > self.limits.max_speed_mm_s:
+            raise SafetyError(
+                f"{self}: servo step of {distance:.2f} mm in {period_s * 1e3:.0f} ms is "
+                f"{speed:.0f} mm/s > max {self.limits.max_speed_mm_s:g} mm/s"
+            )
+        t = self.world.now_ns()
+        if self._servo_last_ns is None:
+            self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="StartServo",
+                                     args=(period_s,)))
+        self._servo_last_ns = t
+        self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="PushServoP", args=pose))
+        self.world.move_flange(pose, speed=speed, acc=1e7)
+
     def stop_motion(self) -> None:
         t = self.world.now_ns()
+        self._servo_last_ns = None
         self._emit(CommandRecord(t_device_ns=t, t_host_ns=t, seq=self._seq, command="GrpStop"))
         self.world.stop_flange()
 
@@ -187,6 +239,7 @@ class SimArm(_Twin, Arm):
         """Simulate the e-stop button: motion stops and stays blocked until :meth:`reset`."""
         self.world.stop_flange()
         self._estop = True
+        self._servo_last_ns = None
         t = self.world.now_ns()
         self._emit(DeviceEvent(t_device_ns=t, t_host_ns=t, seq=self._seq, kind="estop", detail=detail))
 
@@ -196,15 +249,32 @@ class SimArm(_Twin, Arm):
     def is_moving(self) -> bool:
         return self.world.moving()
 
+    def joints_for(self, pose: tuple[float, ...]) -> tuple[float, ...]:
+        """Joints (deg) for a bench pose, solved from the last ones (kept while the pose stands still)."""
+        if pose != self._joints_of:
+            try:
+                self._joints = self.mount.joints(pose, seed_deg=self._joints)
+            except UnreachableError:
+                pass  # out of reach (the tool dragged off by a fault): keep the last joints
+            self._joints_of = pose
+        return self._joints
+
     def read_state(self) -> ArmStateSample:
         t = self.world.now_ns()
-        moving = self.world.moving()
+        moving = self.world.moving() or self._servo_last_ns is not None
         fsm = FSM_ESTOP if self._estop else (FSM_MOVING if moving else FSM_STANDBY)
-        return ArmStateSample(t_device_ns=t - self.world.t0_ns, t_host_ns=t, seq=self._seq, joints_deg=(),
-                              pose=self.world.phantom.tool_pose(), fsm=fsm, moving=moving,
+        pose = self.world.phantom.tool_pose()
+        return ArmStateSample(t_device_ns=t - self.world.t0_ns, t_host_ns=t, seq=self._seq,
+                              joints_deg=self.joints_for(pose), pose=pose, fsm=fsm, moving=moving,
                               error=False, estop=self._estop)
 
     def _poll(self, t_ns: int) -> None:
+        last = self._servo_last_ns
+        if last is not None and t_ns - last > self.servo_watchdog_s * 1e9:  # set-points stopped coming
+            self._servo_last_ns = None
+            self.world.stop_flange()
+            self._emit(DeviceEvent(t_device_ns=t_ns, t_host_ns=t_ns, seq=self._seq, kind="servo_watchdog",
+                                   detail=f"no set-point for {self.servo_watchdog_s:g} s: arm stopped"))
         stamps = self._stamps(t_ns, self._seq)
         if stamps is not None:
             state = self.read_state()

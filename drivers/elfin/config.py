@@ -30,6 +30,9 @@ class ElfinConfig:
     :param max_joint_speed_deg_s, max_joint_acc_deg_s2: limits for joint-interpolated moves.
     :param reconnect_interval_s: pause between reconnect attempts while the link is down.
     :param legacy_full_speed_mm_s: legacy dialect only: the arm's speed at override 1.
+    :param servo: offer servo mode (``StartServo`` + ``PushServoP`` at the control rate) to the
+        session's force loop; False makes it fall back to short moves.
+    :param servo_lookahead_s: the lookahead sent with ``StartServo`` (its effect is not documented).
     """
 
     host: str
@@ -45,6 +48,8 @@ class ElfinConfig:
     max_joint_acc_deg_s2: float = 200.0
     reconnect_interval_s: float = 0.2
     legacy_full_speed_mm_s: float = 100.0
+    servo: bool = True
+    servo_lookahead_s: float = 0.02
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip():
@@ -66,6 +71,12 @@ class ElfinConfig:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not value > 0:
                 raise ValueError(f"{name} must be a number > 0, got {value!r}")
+        if not isinstance(self.servo, bool):
+            raise ValueError(f"servo must be true or false, got {self.servo!r}")
+        if not isinstance(self.servo_lookahead_s, int | float) or not 0 <= self.servo_lookahead_s <= 1:
+            raise ValueError(
+                f"servo_lookahead_s must be a number in [0, 1] s, got {self.servo_lookahead_s!r}"
+            )
         if not 0 < self.poll_rate_hz <= 1000:
             raise ValueError(f"poll_rate_hz must be in (0, 1000], got {self.poll_rate_hz!r}")
         if not isinstance(self.limits, MotionLimits):

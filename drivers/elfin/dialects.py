@@ -111,6 +111,20 @@ class Dialect:
     # -- generation-specific
     #: index in :meth:`poll_requests` of the request whose reply carries the pose
     pose_index: int = 0
+    #: whether the generation has the streaming servo mode (StartServo, PushServoP)
+    has_servo: bool = False
+
+    def start_servo(self, period_s: float, lookahead_s: float) -> Request:
+        """``StartServo,0,servoTime,lookaheadTime,;`` (s): enter servo mode at a fixed update period."""
+        if not self.has_servo:
+            raise ValueError(f"the {self.name.value} dialect has no servo mode")
+        return self.req("StartServo", float(period_s), float(lookahead_s))
+
+    def push_servo_pose(self, pose: tuple[float, ...]) -> Request:
+        """``PushServoP,0,X,Y,Z,Rx,Ry,Rz,<ucs 6>,<tcp 6>,;``: a set-point; both frames sent as zeros."""
+        if not self.has_servo:
+            raise ValueError(f"the {self.name.value} dialect has no servo mode")
+        return self.req("PushServoP", *map(float, pose), *([0.0] * 12))
 
     def poll_requests(self) -> tuple[Request, ...]:
         """One poll's requests: motion flags first, then the pose, so an "idle" poll never shows a
@@ -146,6 +160,7 @@ class CurrentDialect(Dialect):
 
     name = DialectName.CURRENT
     pose_index = 2
+    has_servo = True
 
     def __init__(self, *, robot_id: int = 0, tcp_name: str = "TCP", ucs_name: str = "Base"):
         super().__init__(robot_id=robot_id)

@@ -48,6 +48,7 @@ from drivers.elfin.codec import (
 from drivers.elfin.config import ElfinConfig, ElfinMotionBlockedError
 from drivers.elfin.dialects import make_dialect
 from drivers.elfin.polling import PolledSample, StatePolling
+from drivers.elfin.servo import ServoStreaming
 from drivers.transport import TcpTransport
 
 FSM_RESETTING = 19
@@ -66,7 +67,7 @@ class _Exchange(NamedTuple):
 
 
 
-class ElfinArm(StatePolling, Arm):
+class ElfinArm(ServoStreaming, StatePolling, Arm):
     """A Han's Elfin arm: ``connect → configure → start`` (polling) → moves → ``stop → close``.
 
     :param config: connection, polling and safety settings.
@@ -179,7 +180,8 @@ class ElfinArm(StatePolling, Arm):
         self._event("reset", f"latch cleared at FSM {state.fsm}")
 
     def stop_motion(self) -> None:
-        """GrpStop: stop any motion now. Never refused by the driver, never checked."""
+        """GrpStop: stop any motion now (servo mode too). Never refused by the driver, never checked."""
+        self._servo_period_s = self._servo_last = None
         self._command(self.dialect.stop())
 
     def set_override(self, ratio: float) -> None:
@@ -194,6 +196,7 @@ class ElfinArm(StatePolling, Arm):
     def move_linear(self, pose: tuple[float, ...], *, speed_mm_s: float, acc_mm_s2: float = 500.0) -> None:
         """Straight-line TCP move to ``pose`` (x, y, z mm; rx, ry, rz deg, base frame); returns once accepted."""
         target = self._checked_target("linear move", pose, speed_mm_s, acc_mm_s2)
+        self._leave_servo()
         ref = self._reference_joints()
         self._send_motion(
             "linear move",
@@ -207,6 +210,7 @@ class ElfinArm(StatePolling, Arm):
         self._check_unblocked("joint move")
         target = _pose6(pose, "joint move", self)
         self._check(lambda: self.config.limits.check_pose(target), "joint move")
+        self._leave_servo()
         cfg = self.config
         if not 0 < speed_deg_s <= cfg.max_joint_speed_deg_s:
             raise SafetyError(
@@ -242,6 +246,7 @@ class ElfinArm(StatePolling, Arm):
         if not math.isfinite(distance):
             raise SafetyError(f"{self}: relative move refused: distance must be finite, got {distance}")
         self._check_unblocked("relative move")
+        self._leave_servo()
         state = self._poll_once().state
         if state.moving:
             raise DeviceStateError(
@@ -289,6 +294,9 @@ class ElfinArm(StatePolling, Arm):
     def _check_unblocked(self, what: str) -> None:
         if self._latch is not None:
             raise ElfinMotionBlockedError(str(self), what, self._latch)
+
+    def _pose6(self, pose: tuple[float, ...], what: str) -> tuple[float, ...]:
+        return _pose6(pose, what, self)
 
     def _reference_joints(self) -> tuple[float, ...]:
         latest = self._latest

@@ -1,11 +1,12 @@
 """Protocol-level simulator of a Han's Elfin controller: a TCP server on 127.0.0.1 in a thread.
 
-It speaks both command generations (protocols.md §2) on top of :class:`~sim.devices.elfin_fsm.ElfinController`,
+It speaks both command generations (protocols.md §2) on top of :class:`~sim.devices.elfin_fsm.ElfinController`
+(with the servo mode of :class:`~sim.devices.elfin_servo.ServoController`),
 which runs the controller FSM (power-up Blackout48V 7 → ... → StandBy 33; Moving 25; Error 22;
 EmergencyStop 5; Reseting 19), refuses commands in the wrong state with ``Fail`` codes, and moves
 the flange along trapezoidal-velocity lines in wall time; the server pushes the commanded pose to
-``flange_sink`` at every tick (e.g. the phantom's mocap flange). Joints follow a linear "toy"
-kinematics (:meth:`ElfinSimulator.fk`).
+``flange_sink`` at every tick (e.g. the phantom's mocap flange). Joints are the Elfin 3's
+(:meth:`ElfinSimulator.fk`, :meth:`ElfinSimulator.ik`).
 
 Faults for tests: :meth:`~ElfinSimulator.inject_estop`, :meth:`~ElfinSimulator.inject_error`,
 :meth:`~ElfinSimulator.drop_connections`, :meth:`~ElfinSimulator.stall_next_reply`,
@@ -21,11 +22,13 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from collections import defaultdict
 from collections.abc import Callable
 
-from drivers.elfin.codec import Reply, Request, split_frame
+from drivers.elfin.codec import Reply, ReplyStatus, Request, split_frame
 from drivers.elfin.dialects import DialectName
-from sim.devices.elfin_fsm import ElfinController, ElfinSimConfig, FailCode, RefusedError
+from sim.devices.elfin_fsm import ElfinSimConfig, FailCode, RefusedError
+from sim.devices.elfin_servo import SERVO_COMMANDS, ServoController
 
 __all__ = ["ElfinSimConfig", "ElfinSimulator", "FailCode"]
 
@@ -41,7 +44,7 @@ _COMMON = {
     "SetOverride": {2},
     "ReadOverride": {1},
 }
-_CURRENT = {"WayPoint": {24}, "ReadActPos": {1}, "ReadRobotState": {1}, "ReadCurFSM": {1}}
+_CURRENT = {"WayPoint": {24}, "ReadActPos": {1}, "ReadRobotState": {1}, "ReadCurFSM": {1}, **SERVO_COMMANDS}
 _LEGACY = {
     "MoveL": {7},
     "MoveJ": {7},
@@ -53,7 +56,7 @@ _LEGACY = {
 _TEXT_FIELDS = {"WayPoint": {13, 14, 23}}  # tcpName, ucsName, cmdID
 
 
-class ElfinSimulator(ElfinController):
+class ElfinSimulator(ServoController):
     """The controller: start()/stop() (or ``with``), then connect a driver to ``address``.
 
     :param config: simulator settings.
@@ -81,9 +84,13 @@ class ElfinSimulator(ElfinController):
         self._stall: tuple[str | None, float | None] | None = None
         self._reorder: str | None = None
         self._replace: tuple[str | None, bytes] | None = None
-        #: raw chunks and decoded requests received on every connection, in order
+        #: raw chunks and decoded requests received on every connection, in order (kept while
+        #: ``keep_request_log``; a long soak turns it off)
         self.received: list[bytes] = []
         self.requests: list[Request] = []
+        self.keep_request_log = True
+        #: CLOCK_MONOTONIC ns of every OK reply sent, by command name (what a recording is checked against)
+        self.reply_times: defaultdict[str, list[int]] = defaultdict(list)
         self.connections_accepted = 0
         self._writers: set[asyncio.StreamWriter] = set()
         self._tasks: set[asyncio.Task] = set()
@@ -237,7 +244,8 @@ class ElfinSimulator(ElfinController):
         buf = bytearray()
         try:
             while data := await reader.read(4096):
-                self.received.append(data)
+                if self.keep_request_log:
+                    self.received.append(data)
                 buf += data
                 while (split := split_frame(buf)).consumed:
                     del buf[: split.consumed]
@@ -255,7 +263,8 @@ class ElfinSimulator(ElfinController):
         except ValueError:
             await self._send(writer, Reply.errorcmd())
             return
-        self.requests.append(request)
+        if self.keep_request_log:
+            self.requests.append(request)
         with self._lock:
             stall = self._stall if self._stall and self._stall[0] in (None, request.name) else None
             if stall:
@@ -290,6 +299,8 @@ class ElfinSimulator(ElfinController):
             return
         writer.write(reply.encode())
         await writer.drain()
+        if reply.status is ReplyStatus.OK:
+            self.reply_times[reply.name].append(time.monotonic_ns())
 
     async def _handle(self, request: Request) -> Reply:
         name, args = request.name, request.args

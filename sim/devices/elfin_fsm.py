@@ -5,9 +5,13 @@ FSM codes (protocols.md §2.3): power-up Blackout48V 7 → Electrifying 8 → Co
 Commands in the wrong state raise :class:`RefusedError` with a :class:`FailCode`; moves follow
 trapezoidal-velocity lines in wall time (:class:`~sim.trajectory.TrapezoidalMove`).
 
-Joints: there is no kinematic model; joints map to the pose through a fixed linear "toy"
-kinematics (:meth:`ElfinController.fk`), just so joint moves and joint readings are consistent.
-:class:`~sim.devices.elfin.ElfinSimulator` serves this controller over TCP.
+Joints come from the Elfin 3's published kinematics (:mod:`drivers.elfin.kinematics`) through the
+arm's place on the bench (:class:`~drivers.elfin.reach.ArmMount`): poses on the wire are bench-frame
+poses, joint values are what the arm's joints would read there, and both agree to 1e-6 in every
+``ReadActPos``. Linear moves to a pose the arm cannot reach are refused (``UNREACHABLE``); joint
+moves interpolate the joints. Servo mode (``StartServo``, ``PushServoP``/``PushServoJ``) is added by
+:class:`~sim.devices.elfin_servo.ServoController`. :class:`~sim.devices.elfin.ElfinSimulator` serves this
+controller over TCP.
 
 >>> arm = ElfinController(ElfinSimConfig(powered=True))
 >>> arm.fsm, arm.pose
@@ -40,6 +44,8 @@ from drivers.elfin.codec import (
     MOVE_WAITING,
 )
 from drivers.elfin.dialects import DialectName
+from drivers.elfin.kinematics import LOWER_RAD, UPPER_RAD, UnreachableError
+from drivers.elfin.reach import READY_DEG, SIM_MOUNT, ArmMount
 from sim.trajectory import TrapezoidalMove
 
 __all__ = ["ElfinController", "ElfinSimConfig", "FailCode", "RefusedError"]
@@ -54,7 +60,6 @@ FSM_BLACKOUT, FSM_ELECTRIFYING, FSM_NO_MASTER, FSM_CONNECTING, FSM_ENABLING, FSM
     23,
     19,
 )
-_TOY_GAIN = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0])  # pose units per joint degree
 
 
 class FailCode(IntEnum):
@@ -65,6 +70,9 @@ class FailCode(IntEnum):
     PARAM = 39501  # a field is not a number or out of range (REC_ParamError)
     ROBOT_NOT_EXIST = 39502  # rbtID other than 0 (REC_RobotNotExist)
     ESTOP_ACTIVE = 39510  # GrpReset while the e-stop button is still pressed
+    UNREACHABLE = 39520  # the target is out of reach or breaks a joint limit
+    NOT_IN_SERVO = 40014  # a push outside servo mode (40014 is the manual's PushServoJ failure example)
+    SERVO_STEP = 39521  # a push further from the last set-point than the servo step limits allow
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,19 +82,26 @@ class ElfinSimConfig:
     :param host, port: where to listen; port 0 picks a free one (see ``ElfinSimulator.address``).
     :param dialect: answer only this command generation; None answers both.
     :param home_pose: flange pose at start (mm, deg); the default is the phantom's home.
+    :param mount: where the arm stands in the bench frame (the frame of the poses on the wire).
+    :param ready_joints_deg: a posture on the branch the arm works in; the home joints are solved from it.
     :param powered: start in StandBy instead of Blackout48V (skips the power-up sequence).
     :param electrify_s, start_master_s, enable_s, reset_s: durations of the power and reset steps
         (the real Electrify takes ~44 s).
     :param tick_hz: rate of trajectory updates and ``flange_sink`` calls.
     :param legacy_full_speed_mm_s, legacy_acc_mm_s2, legacy_joint_speed_deg_s: speeds of legacy
         moves at override 1 (they carry no speed of their own).
+    :param servo_watchdog_s: servo mode ends (the arm stops, FSM back to StandBy) when no push
+        arrives for this long. The real controller's behaviour is not public; this is a guess.
+    :param servo_max_speed_mm_s, servo_max_joint_speed_deg_s: the largest step a push may ask,
+        per servo period (the URDF's joint velocity limit is 1.57 rad/s = 90 deg/s).
     """
 
     host: str = "127.0.0.1"
     port: int = 0
     dialect: DialectName | None = None
     home_pose: Pose = (0.0, 0.0, 185.0, 0.0, 0.0, 0.0)
-    home_joints: tuple[float, ...] = (0.0, -30.0, 90.0, 0.0, 90.0, 0.0)
+    mount: ArmMount = SIM_MOUNT
+    ready_joints_deg: tuple[float, ...] = READY_DEG
     powered: bool = False
     electrify_s: float = 0.05
     start_master_s: float = 0.02
@@ -96,13 +111,16 @@ class ElfinSimConfig:
     legacy_full_speed_mm_s: float = 100.0
     legacy_acc_mm_s2: float = 500.0
     legacy_joint_speed_deg_s: float = 30.0
+    servo_watchdog_s: float = 0.2
+    servo_max_speed_mm_s: float = 250.0
+    servo_max_joint_speed_deg_s: float = 90.0
 
     def __post_init__(self) -> None:
         if self.dialect is not None:
             object.__setattr__(self, "dialect", DialectName(self.dialect))
-        if len(self.home_pose) != 6 or len(self.home_joints) != 6:
+        if len(self.home_pose) != 6 or len(self.ready_joints_deg) != 6:
             raise ValueError(
-                f"home_pose and home_joints need 6 values, got {self.home_pose}, {self.home_joints}"
+                f"home_pose and ready_joints_deg need 6 values, got {self.home_pose}, {self.ready_joints_deg}"
             )
         if not 0 <= self.port < 65536:
             raise ValueError(f"port must be in 0..65535, got {self.port}")
@@ -111,6 +129,9 @@ class ElfinSimConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.tick_hz <= 0:
             raise ValueError(f"tick_hz must be > 0, got {self.tick_hz}")
+        for name in ("servo_watchdog_s", "servo_max_speed_mm_s", "servo_max_joint_speed_deg_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
 
 class RefusedError(Exception):
@@ -142,8 +163,12 @@ class ElfinController:
         self.flange_source = flange_source
         self._lock = threading.Lock()
         self._home = np.array(cfg.home_pose, dtype=float)
-        self._home_joints = np.array(cfg.home_joints, dtype=float)
         self._pose = self._home.copy()
+        try:
+            self._joints = np.array(cfg.mount.joints(cfg.home_pose, seed_deg=cfg.ready_joints_deg))
+        except UnreachableError as exc:
+            raise ValueError(f"ElfinSimConfig.home_pose: the arm cannot reach it ({exc})") from None
+        self._joints_of: np.ndarray = self._pose.copy()  # the pose self._joints were solved for
         self._move: TrapezoidalMove | None = None
         self._move_joint = False
         self._timers: list[tuple[float, int]] = []  # (due monotonic s, FSM to enter)
@@ -186,12 +211,33 @@ class ElfinController:
             return self._move is not None
 
     def fk(self, joints: np.ndarray) -> np.ndarray:
-        """Toy forward kinematics: pose = home + gain · (joints − home joints)."""
-        return self._home + _TOY_GAIN * (np.asarray(joints, dtype=float) - self._home_joints)
+        """The bench pose (mm, deg) at joints J1..J6 (deg): the Elfin 3 kinematics through the mount."""
+        return np.array(self.config.mount.pose(np.asarray(joints, dtype=float)))
 
     def ik(self, pose: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`fk`."""
-        return self._home_joints + (np.asarray(pose, dtype=float) - self._home) / _TOY_GAIN
+        """Joints (deg) for a bench pose, on the branch of the current joints; :class:`UnreachableError`."""
+        return np.array(self.config.mount.joints(np.asarray(pose, dtype=float), seed_deg=self._joints))
+
+    def _joints_at(self, pose: np.ndarray) -> np.ndarray:
+        """Joints for ``pose``, solved from the last ones (cached while the pose stands still)."""
+        if not np.array_equal(pose, self._joints_of):
+            try:
+                self._joints = self.ik(pose)
+            except UnreachableError:
+                pass  # a reported pose just out of reach (the welded tool's lag): keep the last joints
+            self._joints_of = np.array(pose, dtype=float)
+        return self._joints
+
+    def _reachable(self, target: np.ndarray) -> np.ndarray:
+        """Joints for a motion target, or refuse it with ``UNREACHABLE``."""
+        try:
+            return self.ik(target)
+        except UnreachableError:
+            raise RefusedError(FailCode.UNREACHABLE) from None
+
+    def _holds_moving(self) -> bool:
+        """Whether the FSM stays at Moving when a trajectory ends (servo mode overrides this)."""
+        return False
 
     # ------------------------------------------------------------------ motion model (under _lock)
     def _advance(self, now: float) -> None:
@@ -202,10 +248,14 @@ class ElfinController:
         if self._move is None:
             return
         value = np.array(self._move.pose_at(now))
-        self._pose = self.fk(value) if self._move_joint else value
+        if self._move_joint:
+            self._joints, self._pose = value, self.fk(value)
+            self._joints_of = self._pose.copy()
+        else:
+            self._pose = value
         if self._move.done(now):
             self._move = None
-            if self.fsm == FSM_MOVING:
+            if self.fsm == FSM_MOVING and not self._holds_moving():
                 self.fsm = FSM_STANDBY
 
     def _freeze(self) -> None:
@@ -216,7 +266,11 @@ class ElfinController:
     def _start_move(self, target: np.ndarray, *, speed: float, acc: float, joint: bool) -> None:
         if self.fsm != FSM_STANDBY:
             raise RefusedError(FailCode.NOT_READY)
-        start = self.ik(self._pose) if joint else self._pose
+        if not joint:
+            self._reachable(target)
+        elif np.any(target < np.degrees(LOWER_RAD)) or np.any(target > np.degrees(UPPER_RAD)):
+            raise RefusedError(FailCode.UNREACHABLE)
+        start = self._joints_at(self._pose) if joint else self._pose
         self._move = TrapezoidalMove(
             start=tuple(map(float, start)),
             end=tuple(map(float, target)),
@@ -229,7 +283,7 @@ class ElfinController:
 
     def _reported(self) -> tuple[np.ndarray, np.ndarray]:
         pose = np.array(self.flange_source(), dtype=float) if self.flange_source else self._pose
-        return pose, self.ik(pose)
+        return pose, self._joints_at(pose)
 
     def _power_begin(self, name: str) -> _PowerStep | None:
         """Begin ``Electrify`` or ``StartMaster``: how long it takes and the FSM after it; None if done."""
@@ -270,7 +324,10 @@ class ElfinController:
         if name == "ReadCurFSM":
             return (self.fsm,)
         if name == "ReadRobotState":
-            moving, enabled = self._move is not None, self.fsm in (FSM_STANDBY, FSM_MOVING)
+            moving, enabled = (
+                self._move is not None or self._holds_moving(),
+                self.fsm in (FSM_STANDBY, FSM_MOVING),
+            )
             return (
                 moving,
                 enabled,
@@ -338,7 +395,7 @@ class ElfinController:
             if linear:
                 self._start_move(np.array(pose), speed=vel * ov, acc=acc, joint=False)
             else:
-                target = np.array(joints) if is_joint else self.ik(np.array(pose))
+                target = np.array(joints) if is_joint else self._reachable(np.array(pose))
                 self._start_move(target, speed=vel * ov, acc=acc, joint=True)
         elif name == "MoveL":
             self._start_move(

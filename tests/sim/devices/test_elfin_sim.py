@@ -131,13 +131,22 @@ def test_linear_move_runs_a_straight_line_to_the_target_and_refuses_a_second_mov
     assert len(act.values) == 24 and [float(v) for v in act.values[6:12]] == pytest.approx(target)
 
 
-def test_joint_waypoint_and_toy_kinematics_are_consistent(powered):
+def test_joint_waypoint_and_the_elfin_kinematics_are_consistent(powered):
     sim, c = powered
     assert c.ask(waypoint((5, 5, 190, 0, 0, 10), vel=30, acc=200, linear=0)).status is ReplyStatus.OK
     c.wait_fsm(33)
     act = [float(v) for v in c.ask(b"ReadActPos,0,;").values]
-    assert act[6:12] == pytest.approx((5, 5, 190, 0, 0, 10))
-    assert sim.fk(np.array(act[:6])) == pytest.approx(act[6:12])
+    assert act[6:12] == pytest.approx((5, 5, 190, 0, 0, 10), abs=1e-5)
+    # the wire carries 6 decimals: the joints reproduce the pose to well under a micrometre
+    assert sim.fk(np.array(act[:6])) == pytest.approx(act[6:12], abs=1e-5)
+    home = [float(v) for v in sim.config.mount.joints(HOME, seed_deg=sim.config.ready_joints_deg)]
+    assert act[:6] != pytest.approx(home, abs=0.5)  # the joints really moved (J6 by the 10° yaw)
+
+
+def test_a_linear_move_out_of_reach_is_refused(powered):
+    _, c = powered
+    assert c.ask(waypoint((700, 0, 185, 0, 0, 0))) == fail(FailCode.UNREACHABLE, "WayPoint")
+    assert c.fsm() == 33
 
 
 def test_flange_source_is_what_readactpos_reports():

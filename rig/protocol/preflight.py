@@ -4,6 +4,12 @@ A protocol file is written once and run on several benches; what is a fine targe
 a speed, a contact point) can be out of reach or unsafe on another. The session runner calls
 :func:`check_protocol_fits` in its constructor, so a bad combination fails with one line naming the
 protocol file, the key and the bench limit, and no device is opened.
+
+Last, every trial's path (home → hover above the point → deepest push → [shear stroke] → hover →
+home) is walked through the arm's kinematics (:func:`drivers.elfin.reach.follow_path`, every 2 mm,
+each sample solved from the last as the controller would): a sample out of reach, or closer than the
+bench's ``reach_margins`` (default 5° from every joint limit, 5° from the wrist and elbow
+singularities, 50 mm from the shoulder singularity) refuses the protocol, naming the trial and point.
 """
 
 from __future__ import annotations
@@ -63,3 +69,35 @@ def check_protocol_fits(
                     raise fail(
                         f"trials[{i}].{key}", f"poses inside the bench workspace ({exc})", [x, y]
                     ) from None
+    _check_reach(p, b, contact_z=contact_z, hover_z=hover_z, home=home)
+
+
+def _check_reach(
+    p: Protocol, b: BenchConfig, *, contact_z: float, hover_z: float, home: tuple[float, ...]
+) -> None:
+    """Every trial's path within the arm's reach, with the bench's margins (see the module docstring)."""
+    from drivers.elfin.reach import ReachError, follow_path
+
+    mount = b.geometry.arm_mount()
+    if mount is None:
+        return
+    margins, rot, start = b.geometry.margins(), tuple(home[3:]), tuple(home)
+    for i, t in enumerate(p.trials):
+        x, y = t.point_mm
+        deepest = contact_z - (t.depth_mm if t.depth_mm is not None else p.force_control.max_depth_mm)
+        legs = [("point_mm", [x, y], [start, (x, y, hover_z, *rot), (x, y, deepest, *rot)])]
+        if t.shear is not None:
+            ex, ey = t.shear.end_point(t.point_mm)
+            legs.append(
+                ("shear", [round(ex, 3), round(ey, 3)], [(x, y, deepest, *rot), (ex, ey, deepest, *rot)])
+            )
+            x, y = (x, y) if t.shear.return_stroke else (ex, ey)
+        legs.append(("point_mm", list(t.point_mm), [(x, y, deepest, *rot), (x, y, hover_z, *rot), start]))
+        for key, point, path in legs:
+            try:
+                follow_path(mount, path, limits=margins)
+            except ReachError as exc:
+                raise ProtocolError(
+                    p.source, f"trials[{i}].{key}", f"a point the arm reaches on its way in and out, with "
+                    f"margins ({exc})", point,
+                ) from None  # fmt: skip

@@ -186,3 +186,21 @@ def test_protocol_that_does_not_fit_the_bench_is_refused_before_anything_moves(
         SessionRunner(protocol, load_bench_config(), tmp_path)
     assert str(exc.value).startswith(f"force_scale.toml: {key}: expected ") and expected in str(exc.value)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_point_the_arm_cannot_reach_is_refused_naming_the_trial_and_the_point(tmp_path):
+    # the arm's base 560 mm from the phantom: (0, 0) is within reach, (15, 0) is 4 mm past it
+    text = load_bench_config().source_text or ""
+    far = tmp_path / "far_bench.toml"
+    far.write_text(text.replace("[geometry]", "[geometry]\narm_base_pose = [-560.0, 0.0, 0.0, 0.0, 0.0, 0.0]"),
+                   encoding="utf-8")  # fmt: skip
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(ProtocolError) as exc:
+        SessionRunner(load_protocol("force_positioning"), load_bench_config(far), out)
+    message = str(exc.value)
+    assert message.startswith("force_positioning.toml: trials[1].point_mm: expected a point the arm reaches")
+    assert "out of reach (wrist centre 59" in message and message.endswith("got [15.0, 0.0]")
+    assert list(out.iterdir()) == []  # refused before any device opened or file was written
+    SessionRunner(load_protocol("force_positioning", overrides=["trials=[{ point_mm = [0.0, 0.0] }]"]),
+                  load_bench_config(far), out)  # fmt: skip  # the reachable point alone passes

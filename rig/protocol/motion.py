@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from itertools import islice
 from typing import Protocol as TypingProtocol
 
 from drivers.base import DeviceTimeoutError, DriverError
@@ -20,7 +22,7 @@ from rig.bench_config import BenchConfig
 from rig.protocol.safety import GuardedArm, SafetySupervisor, SafetyTripError
 from rig.protocol.spec import Protocol, PushMode, Trial
 
-__all__ = ["PushResult", "SessionMotion", "Tick"]
+__all__ = ["FzLog", "PushResult", "SessionMotion", "Tick"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -42,6 +44,37 @@ class PushResult:
     lock_force_n: float | None = None
 
 
+class FzLog:
+    """Fz (N) of the recent control periods: a window of ``maxlen`` periods and a running count.
+
+    Bounded because a session may run for hours (the soak found the unbounded list growing 3 MB an
+    hour); ``maxlen`` must cover the longest span read back (a lock phase).
+
+    >>> log = FzLog(maxlen=3)
+    >>> for v in (1.0, 2.0, 3.0, 4.0):
+    ...     log.append(v)
+    >>> log.tail(2), log.since(1), log.count
+    ([3.0, 4.0], [2.0, 3.0, 4.0], 4)
+    """
+
+    def __init__(self, *, maxlen: int):
+        self._values: deque[float] = deque(maxlen=max(1, int(maxlen)))
+        self.count = 0
+
+    def append(self, fz_n: float) -> None:
+        self._values.append(fz_n)
+        self.count += 1
+
+    def tail(self, n: int) -> list[float]:
+        """The last ``n`` values (fewer if the log holds fewer)."""
+        n = max(0, min(n, len(self._values)))
+        return list(islice(self._values, len(self._values) - n, None))
+
+    def since(self, mark: int) -> list[float]:
+        """The values appended since ``count`` was ``mark`` (those still in the window)."""
+        return self.tail(self.count - mark)
+
+
 class Tick(TypingProtocol):
     """Wait one control period and return the host time (ns); raise on a trip or abort when ``raising``."""
 
@@ -58,7 +91,7 @@ class SessionMotion:
         ``home`` the home pose.
     :param tick: the session's control period (see :class:`Tick`); ``phase(name, trial)`` starts a
         phase, ``event(kind, detail)`` records a session event.
-    :param fz_log: Fz (N) of every control period so far, appended by ``tick``.
+    :param fz_log: Fz (N) of the recent control periods, appended by ``tick``.
     """
 
     def __init__(
@@ -76,7 +109,7 @@ class SessionMotion:
         tick: Tick,
         phase: Callable[[str, int | None], None],
         event: Callable[[str, str], None],
-        fz_log: list[float],
+        fz_log: FzLog,
     ):
         self.protocol, self.bench = protocol, bench
         self.arm, self.supervisor, self.clock = arm, supervisor, clock
@@ -88,6 +121,7 @@ class SessionMotion:
         self.cmd: tuple[float, ...] = home
         self.pushes: list[PushResult] = []
         self.servo_skipped = 0
+        self._streaming = False  # the last set-point went out in servo mode
 
     # ------------------------------------------------------------------ readings
     def fz(self) -> float:
@@ -117,8 +151,23 @@ class SessionMotion:
                     f"within {timeout_s:.1f} s"
                 )
 
+    def settle(self, *, raising: bool = True, timeout_s: float = 2.0) -> None:
+        """Tick until the arm reports no motion, at most ``timeout_s``: after short fallback moves the
+        last one may still run, and a controller that refuses a move while moving (the Elfin) would
+        refuse the next move."""
+        if self._streaming:
+            return  # a streaming arm leaves servo mode itself before the move
+        t_end = self.clock.now_ns() + round(timeout_s * 1e9)
+        while self.clock.now_ns() < t_end:
+            s = self.supervisor.arm_state()
+            if s is None or not s.moving:
+                return
+            self.tick(raising=raising)
+
     def move(self, target: tuple[float, ...], speed: float, what: str, *, raising: bool = True) -> None:
         """A straight move at ``speed``, supervised every control period until the arm is there."""
+        self.settle(raising=raising)
+        self._streaming = False
         start = self.pose()
         acc = self.protocol.motion.acc_mm_s2
         self.arm.move_linear(target, speed_mm_s=speed, acc_mm_s2=acc)
@@ -134,7 +183,14 @@ class SessionMotion:
         skipped: the loop simply sends the accumulated set-point a period later.
         """
         if self.arm.can_servo:
-            self.arm.servo_pose(pose, period_s=self.period_s)
+            try:
+                self.arm.servo_pose(pose, period_s=self.period_s)
+            except SafetyTripError:
+                raise
+            except DriverError:  # refused or lost: the next period sends the next set-point
+                self.servo_skipped += 1
+                return
+            self._streaming = True
             self.cmd = tuple(pose)
             return
         state = self.supervisor.arm_state()
@@ -152,10 +208,13 @@ class SessionMotion:
         self.cmd = tuple(pose)
 
     def hold(self, seconds: float) -> None:
-        """Keep the tool where it is for ``seconds`` (control periods keep ticking)."""
+        """Keep the tool where it is for ``seconds`` (control periods keep ticking; a streaming arm keeps
+        getting the last set-point, so its controller's watchdog does not stop it)."""
         t_end = self.clock.now_ns() + round(seconds * 1e9)
         while self.clock.now_ns() + self._period_ns // 2 < t_end:
             self.tick()
+            if self._streaming:
+                self.servo(self.cmd)
 
     def force_loop(
         self,
@@ -224,16 +283,17 @@ class SessionMotion:
             self.move(target, m.push_speed_mm_s, "push")
             settled = True
         n_tail = max(1, round(0.1 / self.period_s))
-        push_force = sum(self.fz_log[-n_tail:]) / len(self.fz_log[-n_tail:])
+        tail = self.fz_log.tail(n_tail)
+        push_force = sum(tail) / len(tail) if tail else 0.0
         push_s = (self.clock.now_ns() - t_push) / 1e9
         depth = self.contact_z - self.pose()[2]
         self.phase("lock", index)
-        n0 = len(self.fz_log)
+        n0 = self.fz_log.count
         if trial.hold.value == "force":
             self.force_loop(float(trial.force_n), duration_s=trial.lock_s)
         else:
             self.hold(trial.lock_s)
-        lock_fz = self.fz_log[n0:]
+        lock_fz = self.fz_log.since(n0)
         self.pushes.append(
             PushResult(
                 trial=index,

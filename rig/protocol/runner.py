@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -22,13 +23,13 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from drivers.base import NotConnectedError
+from drivers.base import DeviceStateError, NotConnectedError
 from drivers.clock import MONOTONIC
 from rig.bench_config import BenchConfig, build_devices
 from rig.errors import UserError
 from rig.outputs import out_dir as out_dir_checked
 from rig.protocol.fault_schedule import FaultSchedule
-from rig.protocol.motion import SessionMotion
+from rig.protocol.motion import FzLog, SessionMotion
 from rig.protocol.preflight import check_protocol_fits
 from rig.protocol.pumping import SessionPump
 from rig.protocol.results import Progress, SessionResult, phase_records
@@ -109,7 +110,8 @@ class SessionRunner:
         self._pause = threading.Event()
         self._phases: list[tuple[str, int | None, int]] = []
         self._phase_name, self._trial = "start", None
-        self._fz_log: list[float] = []
+        longest_lock_s = max((t.lock_s for t in protocol.trials), default=0.0)
+        self._fz_log = FzLog(maxlen=math.ceil((longest_lock_s + 1.0) / self.period_s))
         self._faults = FaultSchedule(self.faults)
         self._last_report_ns = -(10**18)
         self._opened = False
@@ -318,10 +320,25 @@ class SessionRunner:
         )
 
     # ------------------------------------------------------------------ the session
+    def _tare_ft(self) -> None:
+        """Tare the F/T at home; a driver that cannot tare while streaming (the SRI box) pauses for it."""
+        ft = self.devices["ft"]
+        try:
+            ft.tare()
+            return
+        except DeviceStateError:
+            pass
+        ft.stop()
+        try:
+            ft.tare()
+        finally:
+            ft.start()
+            self.supervisor.arm_checks()  # the F/T stream was paused on purpose, not stale
+
     def _execute(self) -> None:
         p, motion = self.protocol, self.motion
         motion.go_home()
-        self.devices["ft"].tare()
+        self._tare_ft()
         self.pump.start()
         self._phase("rest")
         motion.hold(p.lead_in_s)

@@ -370,7 +370,8 @@ class GuardedArm(_Guarded, Arm):
 
     @property
     def can_servo(self) -> bool:
-        return hasattr(self.inner, "servo_pose")
+        """Whether the wrapped arm streams set-points now (it may stop offering it, e.g. after an errorcmd)."""
+        return bool(getattr(self.inner, "can_servo", hasattr(self.inner, "servo_pose")))
 
     def move_linear(self, pose: tuple[float, ...], *, speed_mm_s: float, acc_mm_s2: float = 500.0) -> None:
         self.supervisor.require_clear(f"{self.inner}: move_linear")

@@ -128,6 +128,10 @@ surface_z_mm = 25.0
      "valid ElfinConfig options (port must be an int in 1..65535"),
     (('[devices.arm]\ntype = "sim"', '[devices.arm]\ntype = "elfin"'), "devices.arm", "valid ElfinConfig options"),
     (("[geometry]", "[geometri]"), "geometri", "known keys"),
+    (("surface_z_mm = 25.0", 'arm_model = "ur5"'), "geometry.arm_model", "one of"),
+    (("surface_z_mm = 25.0", "arm_base_pose = [0, 0, 0]"), "geometry.arm_base_pose", "[x, y, z, rx, ry, rz]"),
+    (("surface_z_mm = 25.0", "reach_margins = { wrist_deg = -1 }"), "geometry.reach_margins.wrist_deg", ">= 0"),
+    (('[devices.arm]\ntype = "sim"', '[devices.arm]\ntype = "sim"\nservo = 1'), "devices.arm.servo", "true or false"),
 ])  # fmt: skip
 def test_bad_bench_config_is_one_line_naming_file_key_and_expectation(tmp_path, change, key, expected):
     path = tmp_path / "mybench.toml"

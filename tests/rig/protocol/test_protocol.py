@@ -192,8 +192,9 @@ def test_a_point_the_arm_cannot_reach_is_refused_naming_the_trial_and_the_point(
     # the arm's base 560 mm from the phantom: (0, 0) is within reach, (15, 0) is 4 mm past it
     text = load_bench_config().source_text or ""
     far = tmp_path / "far_bench.toml"
-    far.write_text(text.replace("[geometry]", "[geometry]\narm_base_pose = [-560.0, 0.0, 0.0, 0.0, 0.0, 0.0]"),
-                   encoding="utf-8")  # fmt: skip
+    moved = text.replace("arm_base_pose = [-400.0,", "arm_base_pose = [-560.0,")
+    assert moved != text
+    far.write_text(moved, encoding="utf-8")
     out = tmp_path / "out"
     out.mkdir()
     with pytest.raises(ProtocolError) as exc:

@@ -167,6 +167,7 @@ class SimWorld:
             target = time.monotonic_ns()
             if self.now_ns() + self.dt_ns <= target:
                 self.step()
+                time.sleep(0)  # catching up: let threads waiting for the lock (the simulators) in
             else:
                 time.sleep(max(0.0, (self.now_ns() + self.dt_ns - target) / 1e9))
 

@@ -102,6 +102,8 @@ class RegulatorSim:
         self.time_constant_s, self.busy_time_s = time_constant_s, busy_time_s
         self.pressure_sink, self.sink_rate_hz, self.clock = pressure_sink, sink_rate_hz, clock
         self.writes: list[SimWrite] = []
+        #: host ns of every answered read of the measured-pressure register (what a recording is checked against)
+        self.read_times: list[int] = []
         self.requests = 0
         self.mode: Literal["follow", "vent", "hold"] = "follow"
         self.flags: set[str] = set()
@@ -256,6 +258,9 @@ class RegulatorSim:
         with self._lock:
             if set_values is not None:
                 return self._on_write(now, function, address, [int(v) for v in set_values])
+            p = self.profile.pressure
+            if function == p.read_function and address == p.address:
+                self.read_times.append(now)
             self._fill(
                 now,
                 "x" if self.profile.tables is Tables.SHARED else ("i" if function == 4 else "h"),

@@ -178,9 +178,11 @@ class SessionMotion:
     def servo(self, pose: tuple[float, ...]) -> None:
         """Send one control set-point: streamed when the arm can, else a short move once the last one is done.
 
-        Without ``servo_pose`` (a controller that refuses moves while moving, like the Elfin's
-        WayPoint), a period whose arm state still shows motion sends nothing, and a refused step is
-        skipped: the loop simply sends the accumulated set-point a period later.
+        Streamed (``can_servo``: the Elfin's StartServo + PushServoP, the twin's servo mode), each
+        period's set-point is checked and sent; one refused or lost is skipped and counted. Without
+        servo mode (a controller that refuses moves while moving, like the Elfin's WayPoint), a
+        period whose arm state still shows motion sends nothing, and a refused step is skipped: the
+        loop simply sends the accumulated set-point a period later. A safety trip always propagates.
         """
         if self.arm.can_servo:
             try:

@@ -241,7 +241,7 @@ class SessionRunner:
 
     @property
     def servo_skipped(self) -> int:
-        """Set-points a non-streaming arm refused (skipped; the next period sends the accumulated one)."""
+        """Set-points the arm refused or lost (skipped; the next period sends the next one)."""
         motion: SessionMotion | None = getattr(self, "motion", None)  # built with the devices in open()
         return motion.servo_skipped if motion is not None else 0
 

@@ -1,4 +1,5 @@
-"""The Han's Elfin arm over its TCP text protocol (port 10003): codec, command dialects, driver."""
+"""The Han's Elfin arm over its TCP text protocol (port 10003): codec, command dialects, driver,
+servo mode, and the Elfin 3's kinematics and reach on the bench."""
 
 from drivers.elfin.codec import (
     ElfinError,
@@ -35,10 +36,25 @@ from drivers.elfin.dialects import (
 from drivers.elfin.driver import (
     ElfinArm,
 )
+from drivers.elfin.kinematics import (
+    Margins,
+    UnreachableError,
+    forward_pose,
+    inverse,
+    margins,
+)
 from drivers.elfin.polling import (
     PolledSample,
     StatePolling,
 )
+from drivers.elfin.reach import (
+    SIM_MOUNT,
+    ArmMount,
+    ReachError,
+    ReachMargins,
+    follow_path,
+)
+from drivers.elfin.servo import ServoStreaming
 
 __all__ = [
     "ElfinError",
@@ -70,4 +86,15 @@ __all__ = [
     "ElfinArm",
     "PolledSample",
     "StatePolling",
+    "Margins",
+    "UnreachableError",
+    "forward_pose",
+    "inverse",
+    "margins",
+    "SIM_MOUNT",
+    "ArmMount",
+    "ReachError",
+    "ReachMargins",
+    "follow_path",
+    "ServoStreaming",
 ]

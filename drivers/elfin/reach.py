@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -69,21 +70,29 @@ class ArmMount:
                 raise ValueError(f"ArmMount.{name}: expected {n} finite numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, value)
 
-    @property
+    @cached_property
     def _base(self) -> np.ndarray:
         return pose_to_matrix(self.base_pose)
 
-    @property
+    @cached_property
+    def _base_inv(self) -> np.ndarray:
+        return np.linalg.inv(self._base)
+
+    @cached_property
     def _flange(self) -> np.ndarray:
         return pose_to_matrix((0.0, 0.0, 0.0, *self.flange_rpy_deg))
 
+    @cached_property
+    def _flange_inv(self) -> np.ndarray:
+        return np.linalg.inv(self._flange)
+
     def to_base(self, pose: Sequence[float]) -> Pose:
         """The flange pose in the arm's base frame for a bench pose."""
-        return matrix_to_pose(np.linalg.inv(self._base) @ pose_to_matrix(pose) @ self._flange)
+        return matrix_to_pose(self._base_inv @ pose_to_matrix(pose) @ self._flange)
 
     def to_bench(self, flange_pose: Sequence[float]) -> Pose:
         """The bench pose of a flange pose given in the arm's base frame."""
-        return matrix_to_pose(self._base @ pose_to_matrix(flange_pose) @ np.linalg.inv(self._flange))
+        return matrix_to_pose(self._base @ pose_to_matrix(flange_pose) @ self._flange_inv)
 
     def joints(self, pose: Sequence[float], *, seed_deg: Sequence[float] | None = None) -> tuple[float, ...]:
         """J1..J6 (deg) for a bench pose, nearest ``seed_deg``; :class:`UnreachableError` if none."""
@@ -92,7 +101,7 @@ class ArmMount:
     def pose(self, joints_deg: Sequence[float]) -> Pose:
         """The bench pose at joints J1..J6 (deg)."""
         flange = forward(np.radians(np.asarray(joints_deg, dtype=float)))
-        return matrix_to_pose(self._base @ flange @ np.linalg.inv(self._flange))
+        return matrix_to_pose(self._base @ flange @ self._flange_inv)
 
 
 #: the default sim bench: the arm's base 400 mm to the phantom's −x side, on the same table

@@ -69,3 +69,59 @@ def test_poke_and_pumping_through_real_drivers_and_protocol_simulators(tmp_path)
     assert arm_state.column("z").min() < CONTACT_Z - 2.5  # the welded tool really went down
     assert report.writes >= 14  # 2 Hz square wave for 4 s: 16 edges
     assert ft.counters["lost"] == 0
+
+
+@pytest.mark.slow
+def test_a_session_runs_on_the_real_drivers_and_their_protocol_simulators(tmp_path):
+    """The runner with every role on its real driver (the SRI box cannot tare while streaming: the runner
+    pauses it), the Elfin force loop streaming servo set-points."""
+    import tomllib
+
+    from rig.bench_config import parse_bench_config
+    from rig.protocol.files import parse_protocol
+    from rig.protocol.runner import SessionRunner
+    from rig.simbench import ProtocolSimBenchConfig
+    from sim.phantom import PhantomConfig
+
+    with ProtocolSimBench(ProtocolSimBenchConfig(phantom=PhantomConfig(cellcount=(4, 4, 1)))) as sims:
+        bench = parse_bench_config(tomllib.loads(f"""
+[devices.ft]
+type = "sri_m8128"
+url = "{sims.ft_url}"
+baud = 921600
+rate_hz = 100
+[devices.arm]
+type = "elfin"
+host = "{sims.arm_host}"
+port = {sims.arm_port}
+[devices.regulator]
+type = "modbus_regulator"
+url = "{sims.regulator_url}"
+profile = "festo_pgva"
+max_pressure_bar = 0.3
+[limits]  # real time on a shared machine: be lenient about thread scheduling
+max_pressure_bar = 0.3
+stale_ft_s = 0.5
+stale_arm_s = 0.5
+stale_pressure_s = 0.5
+watchdog_s = 0.5
+"""), source="<real bench>")  # fmt: skip
+        protocol = parse_protocol({"protocol": {"name": "tinyreal", "lead_in_s": 0.3, "rest_s": 0.1},
+                                   "motion": {"hover_mm": 2.0},
+                                   "trials": [{"force_n": 2.0, "lock_s": 0.5, "hold": "force"}]}, source="t.toml")  # fmt: skip
+        runner = SessionRunner(protocol, bench, tmp_path, sim=False, camera=False)
+        with runner:
+            runner.devices["arm"].power_up()
+            result = runner.run()
+    assert result.status == "completed" and result.backend == "real"
+    reader = SessionReader(result.path)
+    assert len(reader.stream("/ft/wrench").values) > 100 and len(reader.stream("/arm/state").values) > 50
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(result.path, "rb") as f:
+        decoded = make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+            topics=["/arm/command"]
+        )
+        commands = [msg.command for *_, msg in decoded]
+    assert "StartServo" in commands and commands.count("PushServoP") > 20  # the force loop streamed

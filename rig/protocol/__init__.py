@@ -31,6 +31,7 @@ _WHERE = {
     "SafetyLimits": "rig.protocol.safety",
     "SafetySupervisor": "rig.protocol.safety",
     "SafetyTripError": "rig.protocol.safety",
+    "tare_paused": "rig.protocol.safety",
     "Trip": "rig.protocol.safety",
     "TripCause": "rig.protocol.safety",
     "check_protocol_fits": "rig.protocol.preflight",

@@ -23,7 +23,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from drivers.base import DeviceStateError, NotConnectedError
+from drivers.base import NotConnectedError
 from drivers.clock import MONOTONIC
 from rig.bench_config import BenchConfig, build_devices
 from rig.errors import UserError
@@ -33,7 +33,7 @@ from rig.protocol.motion import FzLog, SessionMotion
 from rig.protocol.preflight import check_protocol_fits
 from rig.protocol.pumping import SessionPump
 from rig.protocol.results import Progress, SessionResult, phase_records
-from rig.protocol.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker
+from rig.protocol.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker, tare_paused
 from rig.protocol.spec import Protocol
 from rig.record.frames import bench_static_transforms, write_static_transforms
 from rig.record.recorder import Recorder, TimeAnchor
@@ -320,25 +320,10 @@ class SessionRunner:
         )
 
     # ------------------------------------------------------------------ the session
-    def _tare_ft(self) -> None:
-        """Tare the F/T at home; a driver that cannot tare while streaming (the SRI box) pauses for it."""
-        ft = self.devices["ft"]
-        try:
-            ft.tare()
-            return
-        except DeviceStateError:
-            pass
-        ft.stop()
-        try:
-            ft.tare()
-        finally:
-            ft.start()
-            self.supervisor.arm_checks()  # the F/T stream was paused on purpose, not stale
-
     def _execute(self) -> None:
         p, motion = self.protocol, self.motion
         motion.go_home()
-        self._tare_ft()
+        tare_paused(self.devices["ft"], self.supervisor)
         self.pump.start()
         self._phase("rest")
         motion.hold(p.lead_in_s)

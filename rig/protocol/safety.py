@@ -25,6 +25,7 @@ from drivers.base import (
     ArmStateSample,
     Device,
     DeviceEvent,
+    DeviceStateError,
     PressureRegulator,
     PressureSample,
     SafetyError,
@@ -41,6 +42,7 @@ __all__ = [
     "SafetyTripError",
     "Trip",
     "TripCause",
+    "tare_paused",
 ]
 
 
@@ -304,6 +306,20 @@ class SafetySupervisor:
     def pressure(self) -> PressureSample | None:
         """Latest measured pressure sample."""
         return self._pressure
+
+
+def tare_paused(ft: Device, supervisor: SafetySupervisor) -> None:
+    """Tare ``ft``; a driver that cannot tare while streaming (the SRI box) is stopped for it and restarted,
+    and the supervisor told that the pause was on purpose (its staleness clock restarts)."""
+    try:
+        ft.tare()  # type: ignore[attr-defined]
+    except DeviceStateError:
+        ft.stop()
+        try:
+            ft.tare()  # type: ignore[attr-defined]
+        finally:
+            ft.start()
+            supervisor.arm_checks()
 
 
 class SafetyTicker:

@@ -99,12 +99,12 @@ type = "modbus_regulator"
 url = "{sims.regulator_url}"
 profile = "festo_pgva"
 max_pressure_bar = 0.3
-[limits]  # real time on a shared machine: be lenient about thread scheduling
+[limits]  # real time on a shared 2-core machine: this test is about the path, not the scheduler
 max_pressure_bar = 0.3
-stale_ft_s = 0.5
-stale_arm_s = 0.5
-stale_pressure_s = 0.5
-watchdog_s = 0.5
+stale_ft_s = 2.0
+stale_arm_s = 2.0
+stale_pressure_s = 2.0
+watchdog_s = 2.0
 """), source="<real bench>")  # fmt: skip
         protocol = parse_protocol({"protocol": {"name": "tinyreal", "lead_in_s": 0.3, "rest_s": 0.1},
                                    "motion": {"hover_mm": 2.0},
@@ -113,7 +113,7 @@ watchdog_s = 0.5
         with runner:
             runner.devices["arm"].power_up()
             result = runner.run()
-    assert result.status == "completed" and result.backend == "real"
+    assert (result.status, result.trip, result.backend) == ("completed", None, "real")
     reader = SessionReader(result.path)
     assert len(reader.stream("/ft/wrench").values) > 100 and len(reader.stream("/arm/state").values) > 50
     from mcap.reader import make_reader

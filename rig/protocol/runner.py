@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -28,11 +29,11 @@ from rig.bench_config import BenchConfig, build_devices
 from rig.errors import UserError
 from rig.outputs import out_dir as out_dir_checked
 from rig.protocol.fault_schedule import FaultSchedule
-from rig.protocol.motion import SessionMotion
+from rig.protocol.motion import FzLog, SessionMotion
 from rig.protocol.preflight import check_protocol_fits
 from rig.protocol.pumping import SessionPump
 from rig.protocol.results import Progress, SessionResult, phase_records
-from rig.protocol.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker
+from rig.protocol.safety import GuardedArm, GuardedRegulator, SafetySupervisor, SafetyTicker, tare_paused
 from rig.protocol.spec import Protocol
 from rig.record.frames import bench_static_transforms, write_static_transforms
 from rig.record.recorder import Recorder, TimeAnchor
@@ -109,7 +110,8 @@ class SessionRunner:
         self._pause = threading.Event()
         self._phases: list[tuple[str, int | None, int]] = []
         self._phase_name, self._trial = "start", None
-        self._fz_log: list[float] = []
+        longest_lock_s = max((t.lock_s for t in protocol.trials), default=0.0)
+        self._fz_log = FzLog(maxlen=math.ceil((longest_lock_s + 1.0) / self.period_s))
         self._faults = FaultSchedule(self.faults)
         self._last_report_ns = -(10**18)
         self._opened = False
@@ -239,7 +241,7 @@ class SessionRunner:
 
     @property
     def servo_skipped(self) -> int:
-        """Set-points a non-streaming arm refused (skipped; the next period sends the accumulated one)."""
+        """Set-points the arm refused or lost (skipped; the next period sends the next one)."""
         motion: SessionMotion | None = getattr(self, "motion", None)  # built with the devices in open()
         return motion.servo_skipped if motion is not None else 0
 
@@ -321,7 +323,7 @@ class SessionRunner:
     def _execute(self) -> None:
         p, motion = self.protocol, self.motion
         motion.go_home()
-        self.devices["ft"].tare()
+        tare_paused(self.devices["ft"], self.supervisor)
         self.pump.start()
         self._phase("rest")
         motion.hold(p.lead_in_s)

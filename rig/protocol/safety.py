@@ -25,6 +25,7 @@ from drivers.base import (
     ArmStateSample,
     Device,
     DeviceEvent,
+    DeviceStateError,
     PressureRegulator,
     PressureSample,
     SafetyError,
@@ -41,6 +42,7 @@ __all__ = [
     "SafetyTripError",
     "Trip",
     "TripCause",
+    "tare_paused",
 ]
 
 
@@ -306,6 +308,20 @@ class SafetySupervisor:
         return self._pressure
 
 
+def tare_paused(ft: Device, supervisor: SafetySupervisor) -> None:
+    """Tare ``ft``; a driver that cannot tare while streaming (the SRI box) is stopped for it and restarted,
+    and the supervisor told that the pause was on purpose (its staleness clock restarts)."""
+    try:
+        ft.tare()  # type: ignore[attr-defined]
+    except DeviceStateError:
+        ft.stop()
+        try:
+            ft.tare()  # type: ignore[attr-defined]
+        finally:
+            ft.start()
+            supervisor.arm_checks()
+
+
 class SafetyTicker:
     """Calls ``supervisor.check()`` every ``period_s`` on its own thread (real-time benches)."""
 
@@ -370,7 +386,8 @@ class GuardedArm(_Guarded, Arm):
 
     @property
     def can_servo(self) -> bool:
-        return hasattr(self.inner, "servo_pose")
+        """Whether the wrapped arm streams set-points now (it may stop offering it, e.g. after an errorcmd)."""
+        return bool(getattr(self.inner, "can_servo", hasattr(self.inner, "servo_pose")))
 
     def move_linear(self, pose: tuple[float, ...], *, speed_mm_s: float, acc_mm_s2: float = 500.0) -> None:
         self.supervisor.require_clear(f"{self.inner}: move_linear")

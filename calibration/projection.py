@@ -12,6 +12,15 @@ projection's Jacobian at the contact point applied to ``f_cam``: the image veloc
 contact would have if it moved at 1 m/s per newton along the force. Units px·N/m; evaluation
 z-scores it, so only direction and relative size matter. ``weak`` drops the depth term, as the
 paper's weak-perspective assumption does; ``perspective`` keeps it and the lens distortion.
+
+The depth term is where u comes from for a vertical push: a push into the tissue (away from the
+camera) at a contact right of the principal point projects to u < 0, left of it to u > 0, towards
+the principal point, in proportion to the contact's offset over its depth (−f·X/Z² per unit of
+depth). That is the direction the tissue moves in the image: in the simulated bench a 4 N push at
+(15, 0) mm moves the surface around the contact by du = −0.16 px, dv = −0.41 px, and the mean
+flow in front of the contact correlates +0.999 with this projection's u (issue 22; the inverted u
+the estimator reported came from its modal inverse, see surgemod.solve). On the line x = 0 the
+push has no u at all.
 """
 
 from __future__ import annotations

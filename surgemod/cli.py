@@ -264,6 +264,11 @@ def _solve_args(p: argparse.ArgumentParser, *, roi_required: bool) -> None:
         type=float,
         help="relative singular-value cut-off of the ROI basis (default 1e-2; 1e-6 = rank only)",
     )
+    p.add_argument(
+        "--residual",
+        type=float,
+        help="compliance of what the modes leave out, × the ROI basis's s0² (A, disp, vel, acc; default 1; 0: the paper's inverse)",
+    )
 
 
 def _estimate_config(a: argparse.Namespace):
@@ -271,6 +276,8 @@ def _estimate_config(a: argparse.Namespace):
     from surgemod.solve import SolveConfig
 
     kw = {} if a.rcond is None else {"rcond": a.rcond}
+    if a.residual is not None:
+        kw["residual"] = a.residual
     return EstimateConfig(
         solve=SolveConfig(method=a.method, xi=a.xi, **kw),
         flow=_flow_config(a),

@@ -3,8 +3,8 @@
 Modal model (uniform mass, Φ orthonormal): q̈_k + 2ξ_kω_kq̇_k + ω_k²q_k = g_k, g = Φᵀf, x = Φq. S
 selects the 2P rows of the ROI pixels, B = SΦ (2P × K). Methods:
 
-* "A" displacement / compliance (default): λ_t = (BBᵀ)⁺ x*_{S,t}. Lags the force by the tissue
-  response time.
+* "A" displacement / compliance (default): λ_t = (BBᵀ + ρs₀²I)⁻¹ x*_{S,t} (ρ = 0: the paper's
+  (BBᵀ)⁺). Lags the force by the tissue response time.
 * "B" one-step constraint with the exact modal exponential: the free modal state is predicted one
   frame ahead with e^{A_kΔt}, A_k = [[0, 1], [−ω_k², −2ξ_kω_k]], then
   λ_t = (B diag(d) Bᵀ)⁺ (x*_{S,t} − B q_pred,t), d_k the displacement a unit modal force held for
@@ -13,6 +13,23 @@ selects the 2P rows of the ROI pixels, B = SΦ (2P × K). Methods:
   replaced by rest, the previous displacement, or the linear extrapolation 2x_{t−1} − x_{t−2}.
 * "C" modal inverse dynamics: q_t = Φᵀx_t over the whole mask, Savitzky–Golay derivatives,
   g_t = q̈ + 2ξωq̇ + ω²q, f_t = Φg_t.
+
+**Residual compliance** (A, disp, vel, acc; SolveConfig.residual = ρ). The natural clip's basis
+does not span what a push does: in the simulated datasets only 3 of the K = 20 bins of a 7 s
+pumping clip hold motion (the 2 Hz bin and its neighbours; a slow settling drift fills bin 1), the
+other columns are orthonormalised flow noise. Its coherent columns move each ROI pixel along one
+image direction (the slab bulging or sinking: u:v ≈ 1:1 at x = ±15 mm), while a 4 N push there
+moves it along u:v ≈ 0.6:1. The pure modal inverse (BBᵀ)⁺ splits the displacement into that soft
+direction and its complement, which only the noise columns span, and weights the complement by
+1/s² of noise: the complement's u has the opposite sign of the push's, so u came out inverted
+(phantom force positioning at (±15, 0) and (10, 10): NCC −0.99 at lag 0, where the mean ROI flow
+gives +0.999 against the projected sensor u). The directions the K modes leave out are not rigid:
+they belong to the truncated modes, whose static compliance the "residual flexibility" of modal
+analysis adds back. Here it is taken local and uniform, ρ·s₀² per dof (s₀ the largest singular
+value of the ROI basis), so (BBᵀ + ρs₀²I)⁻¹ y = U diag(1/(s²+ρs₀²) − 1/(ρs₀²)) Uᵀ y + y/(ρs₀²):
+out-of-span displacement maps to force through that compliance instead of being amplified.
+ρ = 1 (default) makes every direction at most 2× softer than the most compliant modal one, so the
+estimate follows the ROI displacement with a mild modal correction; ρ = 0 is the paper's inverse.
 
 Every pseudo-inverse goes through the thin SVD of the 2P × K ROI basis, truncated at
 s > rcond·s₀ (SolveConfig.rcond); the 2P × 2P matrix is never formed or pinv'ed (§5). The contact force is the ROI sum
@@ -44,6 +61,7 @@ __all__ = [
     "modal_step",
     "solve_contact_force",
     "thin_pinv_factors",
+    "compliance_inverse",
 ]
 
 Method = Literal["A", "B", "C", "disp", "vel", "acc"]
@@ -60,6 +78,8 @@ class SolveConfig:
         not the numerical-rank floor 1e-6: with flow noise, directions under ~1 % of s₀ only amplify
         noise by 1/s² (on the synthetic lattice this raised the worst norm NCC of 9 cases from 0.82
         to 0.89 and the u-component NCC markedly); pass 1e-6 for the rank-only cut.
+    :param residual: residual compliance ρ of the directions the ROI basis leaves out, relative to
+        s₀² (module doc); used by A, disp, vel and acc. 0 is the paper's pure modal inverse.
     :param sg_window: Savitzky–Golay window in frames for C (odd).
     :param sg_order: Savitzky–Golay polynomial order for C.
     """
@@ -67,6 +87,7 @@ class SolveConfig:
     method: Method = "A"
     xi: float = 0.1
     rcond: float = 1e-2
+    residual: float = 1.0
     sg_window: int = 9
     sg_order: int = 3
 
@@ -77,6 +98,8 @@ class SolveConfig:
             raise ConfigError("solve.xi", self.xi, "a damping ratio in [0, 1)")
         if not (0.0 < self.rcond < 1.0):
             raise ConfigError("solve.rcond", self.rcond, "a number in (0, 1)")
+        if not (0.0 <= self.residual <= 1e6):
+            raise ConfigError("solve.residual", self.residual, "a compliance ratio in [0, 1e6]")
         if self.sg_window < 3 or self.sg_window % 2 == 0:
             raise ConfigError("solve.sg_window", self.sg_window, "an odd integer >= 3")
         if not (2 <= self.sg_order < self.sg_window):
@@ -88,6 +111,16 @@ def thin_pinv_factors(b: np.ndarray, rcond: float) -> tuple[np.ndarray, np.ndarr
     u, s, _ = np.linalg.svd(np.asarray(b, np.float64), full_matrices=False)
     keep = s > rcond * (s[0] if len(s) else 0.0)
     return u[:, keep], 1.0 / s[keep] ** 2
+
+
+def compliance_inverse(b: np.ndarray, y: np.ndarray, *, rcond: float, residual: float) -> np.ndarray:
+    """(b bᵀ + ρs₀²I)⁻¹ y through the thin SVD of b (2P × K), y (2P, m); ρ = 0: (b bᵀ)⁺ y (module doc)."""
+    u, inv_s2 = thin_pinv_factors(b, rcond)
+    if residual <= 0 or len(inv_s2) == 0:
+        return u @ (inv_s2[:, None] * (u.T @ y))
+    lam = residual / float(inv_s2.min())  # ρ·s₀², s₀ the largest singular value
+    w = 1.0 / (1.0 / inv_s2 + lam) - 1.0 / lam
+    return u @ (w[:, None] * (u.T @ y)) + y / lam
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -212,14 +245,19 @@ def solve_contact_force(
 
     q_pred = g = None
     if config.method == "A":
-        u, inv_s2 = thin_pinv_factors(b, config.rcond)
-        a = u @ (inv_s2[:, None] * (u.T @ ones))  # (BBᵀ)⁺ 1_u, (BBᵀ)⁺ 1_v
+        a = compliance_inverse(
+            b, ones, rcond=config.rcond, residual=config.residual
+        )  # (BBᵀ + ρs₀²I)⁻¹ 1_u, 1_v
         sums = batched(a)
     elif config.method in ("B", "disp", "vel", "acc"):
         step = modal_step(system.omega, config.xi, dt)
         d = np.maximum(step.gamma[:, 0], 0.0)
         u, inv_s2 = thin_pinv_factors(b * np.sqrt(d)[None, :], config.rcond)
         a = u @ (inv_s2[:, None] * (u.T @ ones))  # (B d Bᵀ)⁺ 1_u, (B d Bᵀ)⁺ 1_v: (2P, 2)
+        if config.method != "B":  # the displacement family: with the residual compliance, as A
+            a = compliance_inverse(
+                b * np.sqrt(d)[None, :], ones, rcond=config.rcond, residual=config.residual
+            )
         if config.method == "B":
             h = (b.T @ u) @ (inv_s2[:, None] * u.T)  # (K, 2P): g = Bᵀλ = H (x − B q_pred)
             proj = batched(np.concatenate([h.T, a], axis=1))  # (T, K + 2)

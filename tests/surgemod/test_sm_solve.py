@@ -99,7 +99,7 @@ def test_method_a_is_the_min_norm_solution_through_the_thin_svd() -> None:
     b = system.b
     c = np.random.default_rng(5).standard_normal((20, 15))
     x_roi = c @ b.T  # x_S = B c
-    out = solve_contact_force(x_roi, system, fps=FPS)
+    out = solve_contact_force(x_roi, system, fps=FPS, config=SolveConfig(residual=0.0))  # the paper's inverse
     lam = np.linalg.lstsq(b.T, c.T, rcond=None)[0].T  # min-norm λ with Bᵀλ = c, i.e. (BBᵀ)⁺ B c
     np.testing.assert_allclose(out.u, lam[:, :50].sum(1) / 50, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(out.v, lam[:, 50:].sum(1) / 50, rtol=1e-8, atol=1e-10)

@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from rig.dataset.generate import DatasetConfig, generate_dataset
     from surgemod.evaluation.evaluate import EvaluateConfig, evaluate_dataset
-    from surgemod.evaluation.report import PAPER_CC
+    from surgemod.evaluation.report import PAPER_CC, has_signal
 
     t_gen = 0.0
     manifest = a.out / "manifest.json"
@@ -50,15 +50,22 @@ def main(argv: list[str] | None = None) -> int:
     cols = [c["key"] for c in tables["overall"]["columns"]]
     print(f"\npaper-size dataset, seed {a.seed}: {len(ev.scores)} clips; method {a.method}")
     print(f"{'CC mean ± std':<16}" + "".join(f"{c + ' ours':>22}{'paper':>16}" for c in cols))
-    for comp in ("norm", "u", "v"):
+    for comp in ("norm", "u", "v", "u_all", "v_all"):  # u, v: clips where the projected component has signal
         row = f"{comp:<16}"
         for c in cols:
             s = cells[comp][c]
-            ref = PAPER_CC.get(c, {}).get(comp)
-            row += f"{s['mean']:>14.3f} ± {s['std']:.3f}" + (
+            ref = PAPER_CC.get(c, {}).get(comp.removesuffix("_all"))
+            row += f"{s['mean']:>10.3f} ± {s['std']:.3f} n={s['n']:<2}" + (
                 f"{ref[0]:>10.3f} ± {ref[1]:.3f}" if ref else f"{'–':>16}"
             )
         print(row)
+    for comp, rows in tables["left_out"].items():
+        why = ", ".join(f"{r['clip_id']} ({r['why']})" for r in rows)
+        print(f"{comp}: {len(rows)} of {len(ev.scores)} clips left out (projected std or 5–95 % range < "
+              f"{tables['config']['signal_fraction']:g} × the norm's): {why}")  # fmt: skip
+    u_sig = [s.metrics["u"]["ncc"] for s in ev.scores if has_signal(s, "u", ev.config.signal_fraction)]
+    if u_sig:
+        print(f"u CC over the clips with u signal: min {min(u_sig):.3f} (target >= 0.8 on every one)")
     norm = cells["norm"]["complete"]["mean"]
     print(f"target CC(norm) mean >= 0.85: {'met' if norm >= 0.85 else 'NOT met'} ({norm:.3f})")
     for c in ev.controls:

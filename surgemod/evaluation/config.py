@@ -29,6 +29,10 @@ class EvaluateConfig:
     :param settle_s: skip this much of each session's start (the sim slab settles under gravity).
     :param pump_compensation: "template" (subtract the free pumping response, pumping sessions only) or "none".
     :param paint_tool: replace tool pixels by the reference frame's before the flow.
+    :param residual: the solve's residual compliance ρ (:class:`surgemod.solve.SolveConfig`: the
+        directions the natural clip's modes leave out get ρ·s₀² of compliance; 0 is the paper's inverse).
+    :param signal_fraction: u or v is scored on a clip only when its projected sensor std is at
+        least this fraction of the projected norm's (the report's "all clips" rows keep every clip).
     :param plots: write the figures; ``only``: evaluate only sessions whose name matches this glob.
     """
 
@@ -40,12 +44,14 @@ class EvaluateConfig:
     settle_s: float = 0.5
     pump_compensation: str = "template"
     paint_tool: bool = True
+    residual: float = 1.0
+    signal_fraction: float = 0.1
     flow: FlowConfig = field(default_factory=FlowConfig)
     plots: bool = True
     only: str | None = None
 
     def __post_init__(self) -> None:
-        SolveConfig(method=self.method)  # type: ignore[arg-type]  # validates the method
+        SolveConfig(method=self.method, residual=self.residual)  # type: ignore[arg-type]  # validates both
         if not 0 < self.max_lag_s <= 10:
             raise ConfigError("evaluate.max_lag_s", self.max_lag_s, "a window in (0, 10] s")
         if not 1 <= self.roi_size_mm <= 40:
@@ -54,6 +60,8 @@ class EvaluateConfig:
             raise ConfigError("evaluate.roi_offset_mm", self.roi_offset_mm, "a distance in [0, 30] mm")
         if not 0 <= self.settle_s <= 5:
             raise ConfigError("evaluate.settle_s", self.settle_s, "a time in [0, 5] s")
+        if not 0 <= self.signal_fraction < 1:
+            raise ConfigError("evaluate.signal_fraction", self.signal_fraction, "a fraction in [0, 1)")
         if self.pump_compensation not in ("template", "none"):
             raise ConfigError("evaluate.pump_compensation", self.pump_compensation, "one of template, none")
 

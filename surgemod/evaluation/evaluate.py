@@ -220,6 +220,14 @@ def _args(p: argparse.ArgumentParser) -> None:
         "--no-paint-tool", action="store_true", help="do not paint the tool out of the frames before the flow"
     )
     p.add_argument(
+        "--residual",
+        type=float,
+        default=1.0,
+        help="residual compliance of what the modes leave out, × s0² (default 1; 0: the paper's inverse)",
+    )
+    p.add_argument("--signal-fraction", type=float, default=0.1,
+                   help="score u or v only where its projected std is at least this × the norm's (default 0.1)")  # fmt: skip
+    p.add_argument(
         "--only", help="evaluate only the sessions whose name matches this glob (e.g. 'phantom_*')"
     )
     p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
@@ -231,7 +239,8 @@ def _run(a: argparse.Namespace) -> int:
         raise InputFileError(a.dataset, "no such dataset directory")
     cfg = EvaluateConfig(k=a.k, method=a.method, max_lag_s=a.max_lag_s, roi_size_mm=a.roi_size_mm,
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
-                         paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only)  # fmt: skip
+                         paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only, residual=a.residual,
+                         signal_fraction=a.signal_fraction)  # fmt: skip
     ev = evaluate_dataset(a.dataset, a.out, config=cfg, log=(lambda s: None) if a.quiet else None)
     print((ev.out_dir / "tables.md").read_text(encoding="utf-8"))
     return 0

@@ -7,6 +7,15 @@ Tables (``tables.md`` and ``tables.json``), as in the paper's §Results:
 * **per environment**: the same rows; columns Static / Pumping × Normal / Shear (only the columns
   the dataset has, as the paper's ex-vivo table has no pumping shear).
 
+**u and v where they exist.** A component is scored only over the clips whose projected sensor
+component has signal: its std at least ``signal_fraction`` (EvaluateConfig, default 0.1) of the
+projected norm's std, and its 5–95 % range that fraction of the norm's range too (so that a
+one-frame stick-slip spike does not count as signal). A vertical push on the x = 0 line projects
+onto v only (the camera looks along y), so its u is sensor noise against estimator noise, and
+averaging those clips into "u" hid what the estimator does where u exists. The rows "u (→), all clips" and "v (↑), all clips"
+keep the paper's convention (every clip) beside them, and a "left out" table names each clip left
+out of u or v and its std ratio.
+
 Std is the population standard deviation across clips (ddof = 0). ``tables.json`` holds only
 numbers derived from the data (no timings, no paths that change between runs), so two evaluations
 of the same dataset give identical files; timings go to ``run.json``.
@@ -31,6 +40,8 @@ __all__ = [
     "METRICS",
     "PAPER_CC",
     "environment_table",
+    "has_signal",
+    "left_out",
     "overall_table",
     "paper_comparison",
     "render_markdown",
@@ -40,8 +51,12 @@ __all__ = [
 
 #: (row label, ForceMetrics field)
 METRICS: tuple[tuple[str, str], ...] = (("CC", "ncc"), ("CS", "cosine"), ("RMSE", "rmse"), ("MAE", "mae"))
-#: (row label, component key)
-COMPONENTS: tuple[tuple[str, str], ...] = (("Norm", "norm"), ("u (→)", "u"), ("v (↑)", "v"))
+#: (row label, component key); u and v over the clips where the projected component has signal,
+#: the "_all" rows over every clip (the paper's convention)
+COMPONENTS: tuple[tuple[str, str], ...] = (("Norm", "norm"), ("u (→)", "u"), ("v (↑)", "v"),
+                                           ("u (→), all clips", "u_all"), ("v (↑), all clips", "v_all"))  # fmt: skip
+#: default share of the projected norm's std a component needs to be scored (EvaluateConfig.signal_fraction)
+SIGNAL_FRACTION = 0.1
 ENV_LABELS = {"phantom": "Phantom", "exvivo": "Ex-Vivo"}
 CONDITIONS: tuple[tuple[str, str], ...] = (("static", "normal"), ("static", "shear"), ("pumping", "normal"),
                                            ("pumping", "shear"))  # fmt: skip
@@ -62,19 +77,56 @@ def summarise(values: Sequence[float]) -> dict[str, float | int | None]:
     return {"mean": r(v.mean()), "std": r(v.std()), "max": r(v.max()), "min": r(v.min()), "n": int(v.size)}
 
 
-def _table(columns: list[tuple[str, str, list[Any]]]) -> dict[str, Any]:
-    """{"columns": [{key, label, n}], "cells": {metric: {component: {column key: summary}}}}."""
+def has_signal(score: Any, comp: str, fraction: float = SIGNAL_FRACTION) -> bool:
+    """True when the clip's projected sensor ``comp`` ("u" or "v") has std and 5–95 % range at least
+    ``fraction`` × the norm's (:func:`surgemod.evaluation.scoring.signal_ratios`).
+
+    Other components (norm, the "_all" rows) always count; a score without ``signal`` ratios too.
+    """
+    return _why_out(score, comp, fraction) is None
+
+
+def _why_out(score: Any, comp: str, fraction: float) -> str | None:
+    """Why ``comp`` of this clip is left out ("std", "spike"), or None when it is scored."""
+    ratios = getattr(score, "signal", None)
+    if comp not in ("u", "v") or not ratios:
+        return None
+    if float(ratios.get(comp, 0.0)) < fraction:
+        return "std"
+    if float(ratios.get(f"{comp}_range", ratios.get(comp, 0.0))) < fraction:
+        return "spike"
+    return None
+
+
+def _table(columns: list[tuple[str, str, list[Any]]], fraction: float = SIGNAL_FRACTION) -> dict[str, Any]:
+    """{"columns": [{key, label, n}], "cells": {metric: {component: {column key: summary}}}}; summaries hold n."""
     cells: dict[str, dict[str, dict[str, Any]]] = {}
     for _, field in METRICS:
         cells[field] = {}
         for _, comp in COMPONENTS:
+            key_m = comp.removesuffix("_all")
             cells[field][comp] = {
-                key: summarise([s.metrics[comp][field] for s in group]) for key, _, group in columns
+                key: summarise([s.metrics[key_m][field] for s in group if has_signal(s, comp, fraction)])
+                for key, _, group in columns
             }
-    return {"columns": [{"key": k, "label": lab, "n": len(g)} for k, lab, g in columns], "cells": cells}
+    return {"columns": [{"key": k, "label": lab, "n": len(g)} for k, lab, g in columns], "cells": cells,
+            "signal_fraction": fraction}  # fmt: skip
 
 
-def overall_table(scores: Sequence[Any]) -> dict[str, Any]:
+def left_out(scores: Sequence[Any], fraction: float = SIGNAL_FRACTION) -> dict[str, list[dict[str, Any]]]:
+    """Per component (u, v): the clips left out of its rows, with the std ratio that put them out."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for comp in ("u", "v"):
+        out[comp] = [
+            {"clip_id": s.clip_id, "environment": s.environment, "contact_mm": list(s.contact_mm),
+             "why": _why_out(s, comp, fraction), "std_ratio": round(float(s.signal[comp]), 6),
+             "range_ratio": round(float(s.signal.get(f"{comp}_range", s.signal[comp])), 6), "ncc": s.metrics[comp]["ncc"]}
+            for s in scores if not has_signal(s, comp, fraction)
+        ]  # fmt: skip
+    return out
+
+
+def overall_table(scores: Sequence[Any], fraction: float = SIGNAL_FRACTION) -> dict[str, Any]:
     """Complete + one column per environment (paper Table "metrics")."""
     envs = sorted(
         {s.environment for s in scores},
@@ -82,10 +134,12 @@ def overall_table(scores: Sequence[Any]) -> dict[str, Any]:
     )
     cols = [("complete", "Complete", list(scores))]
     cols += [(e, ENV_LABELS.get(e, e), [s for s in scores if s.environment == e]) for e in envs]
-    return _table(cols)
+    return _table(cols, fraction)
 
 
-def environment_table(scores: Sequence[Any], environment: str) -> dict[str, Any]:
+def environment_table(
+    scores: Sequence[Any], environment: str, fraction: float = SIGNAL_FRACTION
+) -> dict[str, Any]:
     """Static / Pumping × Normal / Shear columns of one environment (paper Tables "phantom", "ex-vivo")."""
     mine = [s for s in scores if s.environment == environment]
     cols = []
@@ -93,7 +147,7 @@ def environment_table(scores: Sequence[Any], environment: str) -> dict[str, Any]
         group = [s for s in mine if s.variant == variant and s.force_type == force]
         if group:
             cols.append((f"{variant}_{force}", f"{variant.title()} {force.title()}", group))
-    return _table(cols)
+    return _table(cols, fraction)
 
 
 def _fmt(x: float | None, nd: int = 3) -> str:
@@ -107,25 +161,34 @@ def render_markdown(table: dict[str, Any], title: str) -> str:
         "| Metric | Component | Statistic | " + " | ".join(f"{c['label']} (n={c['n']})" for c in cols) + " |"
     )
     lines = [f"### {title}", "", head, "|" + "---|" * (3 + len(cols))]
+    frac = table.get("signal_fraction", SIGNAL_FRACTION)
     for mlab, field in METRICS:
         for i, (clab, comp) in enumerate(COMPONENTS):
             row = table["cells"][field][comp]
-            ms = [f"{_fmt(row[c['key']]['mean'])} ± {_fmt(row[c['key']]['std'])}" for c in cols]
+            ms = [f"{_fmt(row[c['key']]['mean'])} ± {_fmt(row[c['key']]['std'])}"
+                  + ("" if row[c["key"]]["n"] == c["n"] else f" (n={row[c['key']]['n']})") for c in cols]  # fmt: skip
             mm = [f"{_fmt(row[c['key']]['max'])} – {_fmt(row[c['key']]['min'])}" for c in cols]
             lines.append(
                 f"| {'**' + mlab + '**' if i == 0 else ''} | {clab} | Mean ± Std | " + " | ".join(ms) + " |"
             )
             lines.append("|  |  | Max – Min | " + " | ".join(mm) + " |")
+    lines += ["", f"u (→), v (↑): clips whose projected component's std and 5–95 % range are at least {frac:g} × the projected "
+              "norm's; (n=…) where that is fewer than the column's clips. \"all clips\": every clip, as the paper."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
 def _clip_rows(scores: Sequence[Any]) -> str:
-    lines = ["| Clip | Env | Experiment | Condition | Frames | CC norm | lag s | CC u | CC v | CS norm | RMSE norm | "
-             "MAE norm | CC norm, no pump comp. |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| Clip | Env | Experiment | Condition | Contact mm | Frames | CC norm | lag s | CC u (lag s) | u/norm std | "
+             "CC v (lag s) | v/norm std | CS norm | RMSE norm | MAE norm | CC norm, no pump comp. |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for s in scores:
         m = s.metrics
-        lines.append(f"| {s.clip_id} | {s.environment} | {s.experiment} | {s.variant} {s.force_type} | {s.n_frames} | "
-                     f"{m['norm']['ncc']:.3f} | {m['norm']['lag_s']:+.2f} | {m['u']['ncc']:.3f} | {m['v']['ncc']:.3f} | "
+        sig = getattr(s, "signal", None) or {}
+        ratio = {c: f"{sig[c]:.2f}" if c in sig else "–" for c in ("u", "v")}
+        lines.append(f"| {s.clip_id} | {s.environment} | {s.experiment} | {s.variant} {s.force_type} | "
+                     f"({s.contact_mm[0]:g}, {s.contact_mm[1]:g}) | {s.n_frames} | "
+                     f"{m['norm']['ncc']:.3f} | {m['norm']['lag_s']:+.2f} | {m['u']['ncc']:.3f} ({m['u']['lag_s']:+.2f}) | "
+                     f"{ratio['u']} | {m['v']['ncc']:.3f} ({m['v']['lag_s']:+.2f}) | {ratio['v']} | "
                      f"{m['norm']['cosine']:.3f} | {m['norm']['rmse']:.3f} | {m['norm']['mae']:.3f} | "
                      f"{'–' if s.metrics_raw is None else format(s.metrics_raw['norm']['ncc'], '.3f')} |")  # fmt: skip
     return "\n".join(lines) + "\n"
@@ -139,11 +202,27 @@ def paper_comparison(overall: dict[str, Any]) -> str:
         cells = []
         for c in overall["columns"]:
             s = overall["cells"]["ncc"][comp][c["key"]]
-            p = PAPER_CC.get(c["key"], {}).get(comp)
+            p = PAPER_CC.get(c["key"], {}).get(comp.removesuffix("_all"))
             cells.append(
                 f"{_fmt(s['mean'])} ± {_fmt(s['std'])} | " + (f"{p[0]:.3f} ± {p[1]:.3f}" if p else "–")
             )
         lines.append(f"| {clab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _left_out_md(scores: Sequence[Any], fraction: float) -> str:
+    """Markdown: how many clips each of u and v leaves out, why, and which."""
+    gone = left_out(scores, fraction)
+    lines = [f"A component is left out of a clip's u or v rows when the projected sensor component's std is below "
+             f"{fraction:g} × the projected norm's (\"std\": there is no such force to see, e.g. a vertical push on "
+             "the x = 0 line projects onto v only), or when its std passes but its 5–95 % range is below that "
+             "fraction of the norm's (\"spike\": a few frames of stick-slip). Their CC is in the clip table and in "
+             "the \"all clips\" rows.", "",
+             "| Component | Left out | Of | Clips (why, std ratio, range ratio, CC) |", "|---|---|---|---|"]  # fmt: skip
+    for comp, rows in gone.items():
+        names = ", ".join(f"{r['clip_id']} ({r['why']}, {r['std_ratio']:.2f}, {r['range_ratio']:.2f}, {r['ncc']:.2f})"
+                          for r in rows) or "–"  # fmt: skip
+        lines.append(f"| {comp} | {len(rows)} | {len(scores)} | {names} |")
     return "\n".join(lines) + "\n"
 
 
@@ -167,21 +246,24 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
     out = Path(ev.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scores = list(ev.scores)
-    overall = overall_table(scores)
-    envs = {c["key"]: environment_table(scores, c["key"]) for c in overall["columns"][1:]}
     cfg = ev.config
+    frac = float(getattr(cfg, "signal_fraction", SIGNAL_FRACTION))
+    overall = overall_table(scores, frac)
+    envs = {c["key"]: environment_table(scores, c["key"], frac) for c in overall["columns"][1:]}
     doc = {
         "format": "surgemod-evaluation",
         "version": 1,
         "dataset": {"size": manifest.get("size"), "seed": manifest.get("seed"), "image_hw": manifest.get("image_hw")},
         "config": {"k": cfg.k, "method": cfg.method, "max_lag_s": cfg.max_lag_s, "roi_size_mm": cfg.roi_size_mm,
                    "roi_offset_mm": cfg.roi_offset_mm, "settle_s": cfg.settle_s, "pump_compensation": cfg.pump_compensation,
-                   "paint_tool": cfg.paint_tool, "flow": cfg.flow.method, "dis_preset": cfg.flow.dis_preset},
+                   "paint_tool": cfg.paint_tool, "flow": cfg.flow.method, "dis_preset": cfg.flow.dis_preset,
+                   "residual": cfg.residual, "signal_fraction": frac},
         "std": "population (ddof = 0) across clips",
         "overall": overall,
         "environments": envs,
         "clips": [asdict(s) for s in scores],
         "controls": [asdict(c) for c in ev.controls],
+        "left_out": left_out(scores, frac),
         "modes": {e: {"k": int(m.n_modes), "freqs_hz": [round(float(f), 6) for f in m.freqs_hz]} for e, m in ev.modes.items()},
         "paper_cc": PAPER_CC,
         "skipped": list(ev.skipped),
@@ -194,11 +276,14 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
           f"Method {cfg.method}, K = {cfg.k}, lag window ±{cfg.max_lag_s:g} s, ROI {cfg.roi_size_mm:g} mm square "
           f"{cfg.roi_offset_mm:g} mm in front of the contact, tool {'painted out and ' if cfg.paint_tool else ''}masked, "
           f"pump compensation: {cfg.pump_compensation} (pumping sessions; uncompensated CC in the clip table); "
+          f"residual compliance ρ = {cfg.residual:g} (surgemod.solve); u and v over the clips where the projected "
+          f"component's std and 5–95 % range are at least {frac:g} × the norm's; "
           f"{len(scores)} clips. Std: population, across clips.", "",
           render_markdown(overall, "Validation metrics (paper Table: Complete / Phantom / Ex-Vivo)")]  # fmt: skip
     for e, t in envs.items():
         md += ["", render_markdown(t, f"{ENV_LABELS.get(e, e)}: Static / Pumping × Normal / Shear")]
-    md += ["", "### CC beside the paper", "", paper_comparison(overall), "", "### No-contact control", "",
+    md += ["", "### CC beside the paper", "", paper_comparison(overall), "", "### u and v: clips left out", "",
+           _left_out_md(scores, frac), "", "### No-contact control", "",
            _controls_md(ev.controls), "", "### Clips", "", _clip_rows(scores)]  # fmt: skip
     if ev.skipped:
         md += ["", "Skipped: " + "; ".join(ev.skipped)]

@@ -15,11 +15,21 @@ The steps for a poke session (see :mod:`surgemod.evaluation.evaluate` for the wh
    from the clip's own rest frames (the tool away), phase-folded on the pump period, and
    subtracted from u and v: what is left is the force that makes the tissue deviate from its free
    motion, the paper's constraint force. The uncompensated scores are kept beside.
+5. **Signal** per component: the std of the projected sensor u and v over the norm's
+   (:func:`signal_ratios`); the report scores u and v only where it reaches ``signal_fraction``
+   (:mod:`surgemod.evaluation.report`).
+
+Issue 22 (u ran opposite to the sensor in the phantom): the projection (u right, v up, Jacobian at
+the contact pixel) and the ROI are right. The mean flow in the ROI correlates +0.998 to +0.999
+with the projected sensor u at every off-centre contact of the phantom ((±15, 0), (10, 10), lag 0);
+the simulated surface moves towards the slab centre as it sinks (4 N at (15, 0): world dx =
+−0.044 mm, image du = −0.16 px, dv = −0.41 px around the contact), the sign the projection gives.
+The sign was lost in the modal inverse, see :mod:`surgemod.solve` (residual compliance).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +60,7 @@ from surgemod.pipeline import EstimateConfig, estimate_forces
 from surgemod.solve import SolveConfig
 
 __all__ = ["EvaluateConfig", "ClipScore", "ContactGroup", "ControlScore", "EnvContext", "groups", "paint_out_tool", "pump_template",
-           "score_session", "score_control", "texture_frames"]  # fmt: skip
+           "score_session", "score_control", "signal_ratios", "texture_frames"]  # fmt: skip
 
 
 
@@ -62,6 +72,8 @@ class ClipScore:
     :param metrics: component (norm, u, v) → :class:`surgemod.evaluation.metrics.ForceMetrics` as a dict.
     :param metrics_raw: the same without pump compensation (pumping sessions), else None.
     :param pred_norm_std: spread of the predicted norm (as scored), estimator units.
+    :param signal: "u", "v" → std of the projected sensor component over the projected norm's
+        (:func:`signal_ratios`).
     """
 
     clip_id: str
@@ -78,6 +90,7 @@ class ClipScore:
     metrics_raw: dict[str, dict[str, float]] | None
     pred_norm_std: float
     series: str = ""
+    signal: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,7 +151,8 @@ def _estimate(clip: Clip, env: EnvContext, streams: SessionStreams, box: tuple[i
     """Estimated contact force (T, 2) (u right, v up) in ``box``."""
     assert env.modes is not None
     flow_clip, tool = prepare(clip, env, streams, cfg)
-    est = EstimateConfig(solve=SolveConfig(method=cfg.method), flow=cfg.flow)  # type: ignore[arg-type]
+    solve = SolveConfig(method=cfg.method, residual=cfg.residual)  # type: ignore[arg-type]
+    est = EstimateConfig(solve=solve, flow=cfg.flow)
     res = estimate_forces(flow_clip, env.modes, Roi(box=box), config=est, tool_mask=tool)
     return np.stack([res.u, res.v], axis=1)
 
@@ -175,6 +189,33 @@ def write_series(
             (pu, pv), (su, sv), (ru, rv) = pred[i], sensor_uv[i], raw[i]
             f.write(f"{(int(clip.t_ns[i]) - t0) / 1e9:.6f},{pu:.9g},{pv:.9g},{np.hypot(pu, pv):.9g},"
                     f"{su:.9g},{sv:.9g},{np.hypot(su, sv):.9g},{ru:.9g},{rv:.9g},{name}\n")  # fmt: skip
+
+
+def _spread(x: np.ndarray) -> float:
+    """The 5–95 % range: the spread of a sustained signal, blind to a few frames of spikes."""
+    return float(np.percentile(x, 95) - np.percentile(x, 5))
+
+
+def signal_ratios(sensor_uv: np.ndarray) -> dict[str, float]:
+    """How much of the projected sensor force each of u and v carries, against the norm (finite frames).
+
+    "u", "v": the component's std over the norm's std (population std). "u_range", "v_range": the
+    same with the 5–95 % range. A vertical push on the x = 0 line projects onto v only: its u is
+    friction noise and both ratios are near 0. A stroke's stick-slip can put a one-frame spike
+    into u (phantom shear along y at x = 0: one frame of −940 against a norm of ~1000 gives a std
+    ratio of 0.12 but a range ratio of 0.03), which is no u to see either; the report needs both.
+    """
+    s = np.asarray(sensor_uv, float)
+    s = s[np.all(np.isfinite(s), axis=1)]
+    if len(s) < 2:
+        return {"u": 0.0, "v": 0.0, "u_range": 0.0, "v_range": 0.0}
+    norm = np.hypot(s[:, 0], s[:, 1])
+    sd, rng = float(np.std(norm)), _spread(norm)
+    out = {}
+    for i, c in enumerate(("u", "v")):
+        out[c] = float(np.std(s[:, i]) / sd) if sd > 0 else 0.0
+        out[f"{c}_range"] = _spread(s[:, i]) / rng if rng > 0 else 0.0
+    return out
 
 
 def _metrics(
@@ -214,7 +255,7 @@ def score_session(spec: dict[str, Any], env: EnvContext, root: Path, cfg: Evalua
             metrics=_metrics(pred, sensor, seg.fps, cfg),
             metrics_raw=None if comp is None else _metrics(raw, sensor, seg.fps, cfg),
             pred_norm_std=float(np.std(np.hypot(pred[:, 0], pred[:, 1]))),
-            series=f"{series_dir.name}/{series.name}",
+            series=f"{series_dir.name}/{series.name}", signal=signal_ratios(sensor),
         ))  # fmt: skip
     return out
 
@@ -271,7 +312,7 @@ def texture_frames(seg: Clip, env: EnvContext, streams: SessionStreams,
     sub = seg.slice(0, max(picks) + 1)
     flow_clip, tool = prepare(sub, env, streams, cfg)
     method = cfg.method if cfg.method in ("A", "disp", "vel", "acc") else "A"
-    solver = TextureSolver(modes, fps=sub.fps, config=SolveConfig(method=method))  # type: ignore[arg-type]
+    solver = TextureSolver(modes, fps=sub.fps, config=SolveConfig(method=method, residual=cfg.residual))  # type: ignore[arg-type]
     texs = []
     for d in iter_displacements(flow_clip, modes.mask, flow=cfg.flow, tool_mask=tool):
         tex = solver.frame(d.x)  # every frame, in order (vel/acc remember the last two)

@@ -19,10 +19,12 @@ from surgemod.evaluation.report import (
     COMPONENTS,
     METRICS,
     environment_table,
+    left_out,
     overall_table,
     render_markdown,
     summarise,
 )
+from surgemod.evaluation.scoring import signal_ratios
 from surgemod.evaluation.segments import groups, paint_out_tool, pump_template, roi_box
 
 
@@ -59,7 +61,13 @@ def test_tables_have_the_papers_layout() -> None:
         body[0].startswith("| **CC** | Norm | Mean ± Std | 0.800 ± 0.141")
         and "Max – Min | 1.000 – 0.600" in body[1]
     )
-    assert [b.split("|")[1].strip() for b in body[::6]] == ["**CC**", "**CS**", "**RMSE**", "**MAE**"]
+    per_metric = 2 * len(COMPONENTS)
+    assert [b.split("|")[1].strip() for b in body[::per_metric]] == [
+        "**CC**",
+        "**CS**",
+        "**RMSE**",
+        "**MAE**",
+    ]
     # per environment: Static / Pumping × Normal / Shear, only the columns present (ex-vivo has no pumping shear)
     assert [c["label"] for c in environment_table(scores, "phantom")["columns"]] == [
         "Static Normal",
@@ -67,6 +75,40 @@ def test_tables_have_the_papers_layout() -> None:
     ]
     assert [c["label"] for c in environment_table(scores, "exvivo")["columns"]] == [
         "Static Normal", "Static Shear", "Pumping Normal"]  # fmt: skip
+
+
+def test_u_and_v_are_scored_only_where_the_projected_component_has_signal() -> None:
+    """Issue 22: a push on the x = 0 line has no u; a stick-slip spike is no u either; both stay in "all clips"."""
+    t = np.linspace(0, 1, 200)
+    push = np.clip(np.sin(np.pi * t) * 1.2, 0, 1)
+    centre = np.stack([0.01 * np.sin(37 * t), -push], axis=1)  # vertical push at x = 0: v only
+    side = np.stack([0.2 * push, -push], axis=1)  # at x = 15 mm: u is a fifth of v
+    spike = centre.copy()
+    spike[100, 0] = -0.9  # one frame of stick-slip in u
+    r = {k: signal_ratios(v) for k, v in (("centre", centre), ("side", side), ("spike", spike))}
+    assert (
+        r["centre"]["u"] < 0.05
+        and r["side"]["u"] == pytest.approx(0.2 / np.hypot(0.2, 1.0), rel=1e-6)
+        and r["side"]["v"] > 0.98
+    )
+    assert (
+        r["spike"]["u"] > 0.1 > r["spike"]["u_range"]
+    )  # the std counts the spike, the 5–95 % range does not
+    scores = []
+    for name, ncc_u in (("centre", 0.1), ("side", 0.9), ("spike", 0.2)):
+        sc = _score("phantom", "static", "normal", 0.95)
+        sc.metrics["u"] = {**sc.metrics["u"], "ncc": ncc_u}
+        scores.append(SimpleNamespace(**vars(sc), clip_id=name, contact_mm=(0.0, 0.0), signal=r[name]))
+    cells = overall_table(scores, 0.1)["cells"]["ncc"]
+    assert cells["u"]["complete"]["n"] == 1 and cells["u"]["complete"]["mean"] == pytest.approx(0.9)
+    assert cells["u_all"]["complete"]["n"] == 3 and cells["u_all"]["complete"]["mean"] == pytest.approx(0.4)
+    assert cells["v"]["complete"]["n"] == 3
+    gone = left_out(scores, 0.1)
+    assert [(g["clip_id"], g["why"]) for g in gone["u"]] == [
+        ("centre", "std"),
+        ("spike", "spike"),
+    ] and not gone["v"]
+    assert "(n=1)" in render_markdown(overall_table(scores, 0.1), "t")
 
 
 def test_pump_template_recovers_the_periodic_part() -> None:

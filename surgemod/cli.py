@@ -267,7 +267,7 @@ def _solve_args(p: argparse.ArgumentParser, *, roi_required: bool) -> None:
     p.add_argument(
         "--residual",
         type=float,
-        help="compliance of what the modes leave out, × the ROI basis's s0² (A, disp, vel, acc; default 1; 0: the paper's inverse)",
+        help="compliance of what the modes leave out, × the ROI basis's s0² (A, disp, vel, acc; default 30; 0: the paper's inverse)",
     )
 
 

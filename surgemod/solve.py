@@ -4,7 +4,7 @@ Modal model (uniform mass, Φ orthonormal): q̈_k + 2ξ_kω_kq̇_k + ω_k²q_k =
 selects the 2P rows of the ROI pixels, B = SΦ (2P × K). Methods:
 
 * "A" displacement / compliance (default): λ_t = (BBᵀ + ρs₀²I)⁻¹ x*_{S,t} (ρ = 0: the paper's
-  (BBᵀ)⁺). Lags the force by the tissue response time.
+  (BBᵀ)⁺; see "Residual compliance" below). Lags the force by the tissue response time.
 * "B" one-step constraint with the exact modal exponential: the free modal state is predicted one
   frame ahead with e^{A_kΔt}, A_k = [[0, 1], [−ω_k², −2ξ_kω_k]], then
   λ_t = (B diag(d) Bᵀ)⁺ (x*_{S,t} − B q_pred,t), d_k the displacement a unit modal force held for
@@ -28,8 +28,14 @@ they belong to the truncated modes, whose static compliance the "residual flexib
 analysis adds back. Here it is taken local and uniform, ρ·s₀² per dof (s₀ the largest singular
 value of the ROI basis), so (BBᵀ + ρs₀²I)⁻¹ y = U diag(1/(s²+ρs₀²) − 1/(ρs₀²)) Uᵀ y + y/(ρs₀²):
 out-of-span displacement maps to force through that compliance instead of being amplified.
-ρ = 1 (default) makes every direction at most 2× softer than the most compliant modal one, so the
-estimate follows the ROI displacement with a mild modal correction; ρ = 0 is the paper's inverse.
+How much is needed follows from the cross-talk it leaves: with ρ every direction is at most
+(1 + 1/ρ)× softer than another, so v leaks into u by up to ~1/(2ρ) of v, and u survives only where
+its share of the image-space force exceeds that. Projected u is 0.12–0.21 of the norm at the
+off-centre contacts of the datasets; measured on the paper-size dataset's ex-vivo push at (10, 10)
+(u share 0.12): u NCC −0.447 (ρ = 0), −0.431 (1), −0.328 (3), +0.708 (10), +0.891 (30), +0.928 for
+the plain ROI mean. Hence ρ = 30 (DEFAULT_RESIDUAL): the modal correction stays a few-% perturbation
+of a force that follows the ROI displacement, which is all a basis learned from pumping alone can
+support; ρ = 0 is the paper's inverse, for a natural clip that spans the interaction.
 
 Every pseudo-inverse goes through the thin SVD of the 2P × K ROI basis, truncated at
 s > rcond·s₀ (SolveConfig.rcond); the 2P × 2P matrix is never formed or pinv'ed (§5). The contact force is the ROI sum
@@ -62,10 +68,13 @@ __all__ = [
     "solve_contact_force",
     "thin_pinv_factors",
     "compliance_inverse",
+    "DEFAULT_RESIDUAL",
 ]
 
 Method = Literal["A", "B", "C", "disp", "vel", "acc"]
 METHODS: tuple[str, ...] = ("A", "B", "C", "disp", "vel", "acc")
+#: residual compliance ρ of the directions the ROI basis leaves out, × s₀² (module doc)
+DEFAULT_RESIDUAL = 30.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,7 +96,7 @@ class SolveConfig:
     method: Method = "A"
     xi: float = 0.1
     rcond: float = 1e-2
-    residual: float = 1.0
+    residual: float = DEFAULT_RESIDUAL
     sg_window: int = 9
     sg_order: int = 3
 

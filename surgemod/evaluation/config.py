@@ -14,7 +14,7 @@ from surgemod.evaluation.groundtruth import (
 )
 from surgemod.flow import FlowConfig
 from surgemod.modes import ModeBasis
-from surgemod.solve import SolveConfig
+from surgemod.solve import DEFAULT_RESIDUAL, SolveConfig
 
 __all__ = ["EnvContext", "EvaluateConfig"]
 
@@ -29,7 +29,7 @@ class EvaluateConfig:
     :param settle_s: skip this much of each session's start (the sim slab settles under gravity).
     :param pump_compensation: "template" (subtract the free pumping response, pumping sessions only) or "none".
     :param paint_tool: replace tool pixels by the reference frame's before the flow.
-    :param residual: the solve's residual compliance ρ (:class:`surgemod.solve.SolveConfig`: the
+    :param residual: the solve's residual compliance ρ (:class:`surgemod.solve.SolveConfig`, default 30: the
         directions the natural clip's modes leave out get ρ·s₀² of compliance; 0 is the paper's inverse).
     :param signal_fraction: u or v is scored on a clip only when its projected sensor std is at
         least this fraction of the projected norm's (the report's "all clips" rows keep every clip).
@@ -44,7 +44,7 @@ class EvaluateConfig:
     settle_s: float = 0.5
     pump_compensation: str = "template"
     paint_tool: bool = True
-    residual: float = 1.0
+    residual: float = DEFAULT_RESIDUAL
     signal_fraction: float = 0.1
     flow: FlowConfig = field(default_factory=FlowConfig)
     plots: bool = True

@@ -41,6 +41,7 @@ from surgemod.evaluation.segments import prepare, session_clip
 from surgemod.masks import load_mask
 from surgemod.modes import ModeBasis, ModeConfig
 from surgemod.pipeline import ModesPipelineConfig, compute_modes
+from surgemod.solve import DEFAULT_RESIDUAL
 
 __all__ = ["EvaluateConfig", "ClipScore", "ControlScore", "Evaluation", "evaluate_dataset", "load_manifest"]
 
@@ -222,8 +223,8 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--residual",
         type=float,
-        default=1.0,
-        help="residual compliance of what the modes leave out, × s0² (default 1; 0: the paper's inverse)",
+        default=DEFAULT_RESIDUAL,
+        help=f"residual compliance of what the modes leave out, × s0² (default {DEFAULT_RESIDUAL:g}; 0: the paper's inverse)",
     )
     p.add_argument("--signal-fraction", type=float, default=0.1,
                    help="score u or v only where its projected std is at least this × the norm's (default 0.1)")  # fmt: skip

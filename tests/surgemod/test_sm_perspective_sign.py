@@ -87,7 +87,7 @@ def test_residual_compliance_keeps_the_sign_the_pure_modal_inverse_flips() -> No
 
     The pure inverse (ρ = 0) weights the complement of the modal direction by 1/s² of its weak
     column, and the complement's u has the opposite sign: u comes out inverted, as in the phantom
-    (NCC −0.99 at lag 0). With the residual compliance (ρ = 1, the default) u keeps the push's sign.
+    (NCC −0.99 at lag 0). With the residual compliance (ρ = 1, and the default 30) u keeps the push's sign.
     """
     system = _pumped_roi_system(64, seed=1)
     p = system.n_pixels
@@ -97,8 +97,9 @@ def test_residual_compliance_keeps_the_sign_the_pure_modal_inverse_flips() -> No
     x[:, p:] = -1.0 * a[:, None]  # ... and down (v < 0)
     x += 1e-3 * np.random.default_rng(2).standard_normal(x.shape)
     pure = solve_contact_force(x, system, fps=30.0, config=SolveConfig(residual=0.0))
+    mild = solve_contact_force(x, system, fps=30.0, config=SolveConfig(residual=1.0))
     fixed = solve_contact_force(x, system, fps=30.0)
-    assert SolveConfig().residual == 1.0
+    assert SolveConfig().residual == 30.0 and mild.u[30] < 0  # ρ = 1 is enough for a 0.6 share
     assert np.corrcoef(pure.u, -a)[0, 1] < -0.9 and pure.u[30] > 0 > pure.v[30]  # u inverted: the trap
     assert fixed.u[30] < 0 and fixed.v[30] < 0
     assert compare(fixed.u, -a, fps=30.0).ncc > 0.99 and compare(fixed.v, -a, fps=30.0).ncc > 0.99

@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from execution.errors import ExecutionError
 from surgemod.errors import ConfigError, EstimatorError
 
 __all__ = ["Subcommand", "register", "SUBCOMMANDS", "EXTRA_SUBCOMMAND_MODULES", "build_parser", "main"]
@@ -429,9 +430,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         with blas_threads(1):  # small SVD/QR calls: OpenBLAS threads only add hand-off cost (threads.py)
             return int(args._run(args))
-    except EstimatorError as exc:
+    except (EstimatorError, ExecutionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return int(getattr(exc, "exit_code", 2))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     except OSError as exc:  # unreadable input, unwritable output
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -1,23 +1,26 @@
 """``rig dataset``: record the paper's experimental design on the simulated bench, for ``surgemod evaluate``.
 
     rig dataset --sim --out data --size small            # a handful of short sessions (a few minutes)
-    rig dataset --sim --out data --size paper --seed 1   # 15 poke sessions per environment (~15 min)
+    rig dataset --sim --out data --size paper --seed 1   # 15 poke sessions per environment
+    rig dataset --sim --out data --resume                # after an interruption: record only what is missing
+    rig dataset --sim --out sweep --sweep young_pa=2e5,4e5,8e5 --sweep texture_seed=0,1   # the product
     surgemod evaluate data                               # the paper's tables and figures
 
 Two environments (a silicone-like phantom and a stiffer, differently textured ex-vivo-like one),
 a natural-motion baseline each, the four experiments in static and pumping variants, no-contact
-controls; seeds, protocol overrides and outcomes in DIR/manifest.json.
+controls; seeds, protocol overrides, outcomes, hashes and how it was computed in DIR/manifest.json.
+Sessions are recorded in parallel (``--workers``, default one per core), on a Dask cluster
+(``--scheduler``) or on Slurm (``--cluster slurm --cluster-config TOML``); the files are the same.
 """
 
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import os
 import re
-from pathlib import Path
 
 from rig.errors import UserError
-from rig.outputs import out_dir
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -30,38 +33,66 @@ def _image_size(text: str) -> tuple[int, int]:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    """Generate the dataset; exit code 0 when every session completed, 1 otherwise."""
-    from rig.dataset.generate import DatasetConfig, dataset_plan, generate_dataset
+    """Generate the dataset; exit code 0 when every session completed, 1 otherwise, 130 on Ctrl-C."""
+    from execution import execution_config
+    from execution.storage import Storage
+    from rig.dataset import ENVIRONMENTS, DatasetConfig, dataset_plan, generate_dataset
+    from rig.dataset.sweep import apply_sweeps, parse_sweep
 
     if not args.sim:
         raise UserError("rig dataset records on the simulated bench only: pass --sim")
-    out = Path(args.out)
-    if (out / "manifest.json").exists() and not args.force:
-        raise UserError(f"{out}: already holds a dataset (manifest.json); pass --force to overwrite it")
+    out = Storage.at(args.out)
+    if out.exists("manifest.json") and not (args.force or args.resume or args.dry_run):
+        raise UserError(f"{args.out}: already holds a dataset (manifest.json); pass --resume to complete it "
+                        "or --force to overwrite it")  # fmt: skip
     kw = {} if args.image_size is None else {"image_hw": args.image_size}
-    cfg = DatasetConfig(size=args.size, seed=args.seed, **kw)
+    if args.natural_s is not None:
+        kw["natural_s"] = args.natural_s
+    sweeps = tuple(parse_sweep(s) for s in args.sweep or ())
+    cfg = DatasetConfig(size=args.size, seed=args.seed, sweeps=sweeps, **kw)
+    plan = dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s, environments=cfg.environments)
+    if args.only:
+        plan = [s for s in plan if any(fnmatch.fnmatch(s.name, g) for g in args.only)]
+        if not plan:
+            raise UserError(f"--only {' '.join(args.only)}: no session of the {cfg.size} plan matches")
     if args.dry_run:
-        for s in dataset_plan(
-            cfg.size, seed=cfg.seed, natural_s=cfg.natural_s, environments=cfg.environments
-        ):
+        for s in apply_sweeps(plan, ENVIRONMENTS, sweeps)[0]:
             print(f"{s.name:<40} {s.role:<8} seed {s.seed:<6} {s.protocol} {' '.join(s.overrides)}")
         return 0
-    result = generate_dataset(out, cfg, overwrite=args.force)
+    execution = execution_config(args)
+    try:
+        result = generate_dataset(args.out, cfg, specs=plan, overwrite=args.force, resume=args.resume,
+                                  execution=execution)  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"interrupted: the complete sessions are listed in {out.path('manifest.json')}; "
+              f"rerun with --resume to record the rest", file=__import__("sys").stderr)  # fmt: skip
+        return 130
     done = sum(s["status"] == "completed" for s in result.sessions)
-    print(f"{out}: {done}/{len(result.sessions)} sessions completed in {result.wall_s:.0f} s; "
-          f"manifest {result.manifest}; next: surgemod evaluate {out}")  # fmt: skip
+    failed = [
+        f"{s['name']} ({s.get('error') or s['status']})"
+        for s in result.sessions
+        if s["status"] != "completed"
+    ]
+    print(f"{args.out}: {done}/{len(result.sessions)} sessions completed ({len(result.recorded)} recorded now) in "
+          f"{result.wall_s:.0f} s; manifest {result.manifest}; next: surgemod evaluate {args.out}")  # fmt: skip
+    if failed:
+        print("not completed: " + "; ".join(failed))
     return 0 if result.ok else 1
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Add ``rig dataset`` to the rig CLI."""
+    from execution import add_execution_arguments
+
     p = subparsers.add_parser(
         "dataset", help="record a simulated dataset with the paper's design (for surgemod evaluate)",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )  # fmt: skip
     p.add_argument("--sim", action="store_true", help="use the simulated bench (required)")
     p.add_argument(
-        "--out", required=True, type=out_dir, help="output directory (sessions, calibration, masks, manifest.json)"
+        "--out",
+        required=True,
+        help="output directory or fsspec URL (sessions, calibration, masks, manifest.json)",
     )
     p.add_argument(
         "--size",
@@ -73,6 +104,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--image-size", type=_image_size, metavar="WxH", help="rendered frame size (default 320x240)"
     )
+    p.add_argument(
+        "--natural-s", type=float, metavar="S", help="length of each natural-motion baseline, s (default 7)"
+    )
+    p.add_argument("--sweep", action="append", metavar="KEY=V1,V2",
+                   help="record the plan once per value of a phantom parameter (repeat: the product)")  # fmt: skip
+    p.add_argument(
+        "--only",
+        action="append",
+        metavar="GLOB",
+        help="record only the plan's sessions matching (repeatable)",
+    )
+    p.add_argument("--resume", action="store_true",
+                   help="keep the sessions already complete (same request, file hash unchanged), record the rest")  # fmt: skip
     p.add_argument("--dry-run", action="store_true", help="list the sessions and their seeds, record nothing")
     p.add_argument("--force", action="store_true", help="overwrite a dataset already in --out")
+    add_execution_arguments(p)
     p.set_defaults(func=cmd_dataset)

@@ -39,9 +39,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     errors: list[type[BaseException]] = [UserError, DriverError, RecorderError]
     from calibration.errors import CalibrationError
+    from execution.errors import ExecutionError
     from surgemod.errors import EstimatorError
 
-    errors += [CalibrationError, EstimatorError]
+    errors += [CalibrationError, EstimatorError, ExecutionError]
     return tuple(errors)
 
 

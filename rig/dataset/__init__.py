@@ -1,4 +1,4 @@
-"""Simulated datasets with the paper's experimental design: the plan and its generation.
+"""Simulated datasets with the paper's experimental design: the plan, sweeps, generation, manifest, hashes.
 
 Names are imported on first use (PEP 562), so importing the package stays light and
 cannot create import cycles between the bench packages.
@@ -10,18 +10,22 @@ import importlib
 from typing import Any
 
 _WHERE = {
-    "DATASET_FORMAT": "rig.dataset.generate",
-    "ENVIRONMENTS": "rig.dataset.generate",
-    "SIZES": "rig.dataset.generate",
-    "DatasetConfig": "rig.dataset.generate",
-    "DatasetResult": "rig.dataset.generate",
-    "Environment": "rig.dataset.generate",
-    "SessionSpec": "rig.dataset.generate",
-    "dataset_plan": "rig.dataset.generate",
-    "generate_dataset": "rig.dataset.generate",
-    "make_calibration_bundle": "rig.dataset.generate",
-    "organ_polygon_px": "rig.dataset.generate",
+    "DATASET_FORMAT": "rig.dataset.manifest",
+    "result_view": "rig.dataset.manifest",
+    "ENVIRONMENTS": "rig.dataset.plan",
+    "SIZES": "rig.dataset.plan",
+    "DatasetConfig": "rig.dataset.plan",
+    "Environment": "rig.dataset.plan",
+    "SessionSpec": "rig.dataset.plan",
+    "dataset_plan": "rig.dataset.plan",
     "load_spec_protocol": "rig.dataset.plan",
+    "DatasetResult": "rig.dataset.generate",
+    "SIM_EPOCH_UTC_NS": "rig.dataset.generate",
+    "generate_dataset": "rig.dataset.generate",
+    "make_calibration_bundle": "rig.dataset.environment",
+    "organ_polygon_px": "rig.dataset.environment",
+    "Sweep": "rig.dataset.sweep",
+    "parse_sweep": "rig.dataset.sweep",
 }
 
 __all__ = list(_WHERE)

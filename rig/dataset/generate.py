@@ -9,9 +9,15 @@ control. Next to the sessions it writes what an evaluator needs and cannot get f
 the organ mask (the slab's top face projected through the phantom's camera), a calibration bundle
 built from the phantom's **known** camera (intrinsics and extrinsics, not estimated: in the sim
 the robot base frame is the MuJoCo world frame), and the tool geometry. ``manifest.json`` lists
-every session with its seed, protocol overrides, contact points and outcome.
+every session with its seed, protocol overrides, contact points, outcome and content hashes.
 
-The plan (environments, sessions, seeds) is :mod:`rig.dataset.plan`. Layout::
+Sessions are independent tasks of the execution layer (:mod:`execution`): in this process, on a
+local Dask cluster, an existing scheduler or Slurm; the files do not depend on which
+(:mod:`rig.dataset.digest`). Only this process writes the manifest: after every finished session,
+so an interrupted run lists what it has and ``resume=True`` records only the rest.
+
+The plan (environments, sessions, seeds) is :mod:`rig.dataset.plan`; sweeps :mod:`rig.dataset.sweep`;
+one session's recording :mod:`rig.dataset.record`. Layout::
 
     DIR/manifest.json
     DIR/<env>/calibration.json   DIR/<env>/organ_mask.png   DIR/<env>/<session>.mcap ...
@@ -19,148 +25,46 @@ The plan (environments, sessions, seeds) is :mod:`rig.dataset.plan`. Layout::
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from rig.dataset.plan import ENVIRONMENTS, SIZES, DatasetConfig, Environment, SessionSpec, dataset_plan
+from execution import ExecutionConfig, Task, TaskOutcome, open_engine
+from execution.storage import Storage
+from rig.dataset.digest import spec_sha256
+from rig.dataset.environment import environment_files, tool_geometry
+from rig.dataset.manifest import DATASET_FORMAT, DATASET_VERSION, read_manifest, write_manifest
+from rig.dataset.plan import ENVIRONMENTS, DatasetConfig, Environment, SessionSpec, dataset_plan
 from rig.dataset.plan import load_spec_protocol as _load
+from rig.dataset.record import SessionJob, record_session
+from rig.dataset.sweep import apply_sweeps
 from rig.errors import UserError
 
-__all__ = [
-    "DATASET_FORMAT",
-    "ENVIRONMENTS",
-    "SIZES",
-    "DatasetConfig",
-    "DatasetResult",
-    "Environment",
-    "SessionSpec",
-    "dataset_plan",
-    "generate_dataset",
-    "make_calibration_bundle",
-    "organ_polygon_px",
-]
+__all__ = ["SIM_EPOCH_UTC_NS", "DatasetResult", "generate_dataset"]
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-DATASET_FORMAT = "surgebench-dataset"
-DATASET_VERSION = 1
-
-
-# --------------------------------------------------------------------------- environment files
-
-
-def organ_polygon_px(phantom: Any, *, inset_mm: float = 2.0) -> np.ndarray:
-    """The slab's top face (inset by ``inset_mm`` from its edges) projected into the image, (4, 2) px."""
-    from sim.phantom import SLAB_TOP_M
-
-    h = 0.040 - inset_mm / 1000.0
-    corners = np.array([[-h, -h, SLAB_TOP_M], [h, -h, SLAB_TOP_M], [h, h, SLAB_TOP_M], [-h, h, SLAB_TOP_M]])
-    return phantom.project_world(corners)
-
-
-def make_calibration_bundle(phantom: Any) -> Any:
-    """A calibration bundle from the phantom's known camera: K, no distortion, T_base_cam, projection config.
-
-    The projection reports the force the tool applies to the tissue (``negate``: the sim sensor reads
-    the load on the tool), with the sensor axes equal to the tool axes (the sim's sensor frame).
-    """
-    from calibration.boards import BoardSpec
-    from calibration.bundle import CalibrationBundle
-    from calibration.handeye import HandEyeMethod, HandEyeResult
-    from calibration.intrinsics import DistortionModel, IntrinsicsResult
-    from calibration.projection import AxisMap, ProjectionConfig, ProjectionModel
-
-    cfg = phantom.config
-    rot, pos = phantom.camera_pose_world()
-    t_base_cam = np.eye(4)
-    t_base_cam[:3, :3], t_base_cam[:3, 3] = rot, pos
-    intr = IntrinsicsResult(
-        image_size=(cfg.width, cfg.height), camera_matrix=phantom.camera_matrix(), dist_coeffs=np.zeros(0),
-        distortion=DistortionModel.NONE, rms_px=0.0, view_names=(), view_rms_px=(), rejected=(), board=BoardSpec(),
-    )  # fmt: skip
-    ext = HandEyeResult(
-        T_base_cam=t_base_cam, T_tool_board=np.eye(4), method=HandEyeMethod.SHAH, refined=False, n_poses=0,
-        rotation_residual_deg=(), translation_residual_mm=(), reprojection_rms_px=math.nan,
-    )  # fmt: skip
-    proj = ProjectionConfig(
-        sensor_axes=AxisMap(axes=("+x", "+y", "+z")), model=ProjectionModel.PERSPECTIVE, negate=True
-    )
-    bundle = CalibrationBundle.new()
-    for name, value in (("intrinsics", intr), ("extrinsics", ext), ("projection", proj)):
-        bundle = bundle.with_section(name, value, now=bundle.created_utc)
-    return replace(bundle, notes="sim: the phantom's known camera (sim.phantom camera_matrix / camera_pose_world), "
-                                 "base frame = MuJoCo world frame; not estimated")  # fmt: skip
-
-
-def _write_environment(root: Path, env: Environment, cfg: DatasetConfig) -> dict[str, Any]:
-    """Calibration bundle and organ mask of one environment; returns its manifest entry."""
-    import cv2
-
-    from sim.phantom import Phantom, PhantomConfig
-
-    h, w = cfg.image_hw
-    phantom = Phantom(PhantomConfig(**_phantom_overrides(env, cfg)), render=False)
-    try:
-        bundle = make_calibration_bundle(phantom)
-        poly = organ_polygon_px(phantom)
-    finally:
-        phantom.close()
-    env_dir = root / env.name
-    env_dir.mkdir(parents=True, exist_ok=True)
-    bundle.save(env_dir / "calibration.json")
-    mask = np.zeros((h, w), np.uint8)
-    cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 255)
-    cv2.imwrite(str(env_dir / "organ_mask.png"), mask)
-    return {
-        "description": env.description,
-        "phantom": _phantom_overrides(env, cfg),
-        "depth_scale": env.depth_scale,
-        "calibration": f"{env.name}/calibration.json",
-        "calibration_sha256": bundle.sha256,
-        "calibration_source": "phantom known camera (intrinsics + extrinsics from sim.phantom, not estimated)",
-        "organ_mask": f"{env.name}/organ_mask.png",
-        "organ_polygon_px": np.round(poly, 3).tolist(),
-        "organ_mask_source": "slab top face (z = 25 mm, inset 2 mm) projected through the known camera",
-    }
-
-
-def _phantom_overrides(env: Environment, cfg: DatasetConfig) -> dict[str, Any]:
-    h, w = cfg.image_hw
-    return {**env.phantom, "width": w, "height": h}
-
-
-def _tool_geometry() -> dict[str, Any]:
-    from sim.phantom import SLAB_TOP_M, TOOL_LENGTH_M
-
-    return {
-        "kind": "capsule",
-        "radius_m": 0.005,
-        "segment_tool_m": [[0.0, 0.0, 0.0], [0.0, 0.0, -0.150]],
-        "tip_tool_m": [0.0, 0.0, -TOOL_LENGTH_M],
-        "surface_z_m": SLAB_TOP_M,
-        "note": "tool frame = flange frame of /arm/state (x, y, z mm; rx, ry, rz deg, extrinsic XYZ)",
-    }
-
-
-# --------------------------------------------------------------------------- generation
+#: UTC of simulated time 0 in every dataset session (2025-01-01T00:00:00Z): a fixed epoch, so a
+#: session's bytes are a function of its spec (the wall-clock time of the run is in the manifest)
+SIM_EPOCH_UTC_NS = 1_735_689_600_000_000_000
+SIM_EPOCH_UTC = "2025-01-01T00:00:00Z"
 
 
 @dataclass(frozen=True, kw_only=True)
 class DatasetResult:
-    """Where the dataset went and how each session ended."""
+    """Where the dataset went and how each session ended.
 
-    root: Path
-    manifest: Path
+    :param recorded: the sessions recorded by this run (the others were complete already, ``resume``).
+    """
+
+    root: Path | str
+    manifest: Path | str
     sessions: tuple[dict[str, Any], ...]
+    recorded: tuple[str, ...]
     wall_s: float
 
     @property
@@ -168,32 +72,10 @@ class DatasetResult:
         return all(s["status"] == "completed" for s in self.sessions)
 
 
-def _session_entry(spec: SessionSpec, protocol: Any, result: Any, root: Path) -> dict[str, Any]:
-    points = [list(t.point_mm) for _, _, t in protocol.iter_trials()]
-    return {
-        **asdict(spec),
-        "overrides": list(spec.overrides),
-        "file": str(result.path.relative_to(root)),
-        "protocol_summary": protocol.summary(),
-        "pumping": protocol.pumping.enabled,
-        "pump_hz": protocol.pumping.freq_hz if protocol.pumping.enabled else None,
-        "lead_in_s": protocol.lead_in_s,
-        "rest_s": protocol.rest_s,
-        "contact_points_mm": points,
-        "trials": [t.to_mapping() for _, _, t in protocol.iter_trials()],
-        "status": result.status,
-        "session_s": round(result.session_s, 6),
-        "wall_s": round(result.wall_s, 3),
-        "pushes": [
-            {
-                "trial": p.trial,
-                "force_n": round(p.force_n, 4),
-                "depth_mm": round(p.depth_mm, 4),
-                "settled": p.settled,
-            }
-            for p in result.pushes
-        ],  # fmt: skip
-    }
+def _request(spec: SessionSpec, env: Environment, phantom: dict[str, Any]) -> dict[str, Any]:
+    """What a session file is a function of (its hash decides whether ``resume`` may keep the file)."""
+    return {"spec": {**asdict(spec), "overrides": list(spec.overrides)}, "phantom": phantom,
+            "depth_scale": env.depth_scale, "epoch_utc_ns": SIM_EPOCH_UTC_NS, "format": DATASET_VERSION}  # fmt: skip
 
 
 def generate_dataset(
@@ -203,67 +85,131 @@ def generate_dataset(
     specs: Sequence[SessionSpec] | None = None,
     flat: bool = False,
     overwrite: bool = False,
+    resume: bool = False,
+    execution: ExecutionConfig | None = None,
     log: Callable[[str], None] | None = None,
 ) -> DatasetResult:
-    """Record every session of the plan into ``out_dir`` and write ``manifest.json`` (sim bench only).
+    """Record every session of the plan into ``out_dir`` (a path or fsspec URL) and write ``manifest.json``.
 
-    :param specs: the sessions to record (default :func:`dataset_plan` of ``config``).
+    :param specs: the sessions to record (default :func:`dataset_plan` of ``config``, with its sweeps).
     :param flat: put the session files in ``out_dir`` itself instead of ``out_dir/<env>/``.
     :param overwrite: replace session files of the plan that already exist (else the recorder refuses).
-    :param log: called with one line per session (default: stderr).
+    :param resume: keep the sessions the manifest lists as completed whose files still have the
+        recorded hash and were asked the same (``spec_sha256``); record the others.
+    :param execution: where the sessions are recorded (default: in this process, one after another).
+    :param log: called with one line per session (default: stderr, above the progress bar).
     """
-    from rig.bench_config import load_bench_config
-    from rig.protocol.run import run_protocol
-    from rig.session.metadata import package_versions
-
     cfg = config or DatasetConfig()
-    say = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    root = Path(out_dir)
-    root.mkdir(parents=True, exist_ok=True)
-    plan = list(specs) if specs is not None else dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s,
-                                                              environments=cfg.environments)  # fmt: skip
-    protocols = [_load(s) for s in plan]  # every override is checked before anything runs
-    envs = list(dict.fromkeys(s.environment for s in plan))
-    if any(s.environment not in ENVIRONMENTS for s in plan):
-        raise UserError(f"unknown environment in {sorted(set(envs) - set(ENVIRONMENTS))}")
+    exe = execution or ExecutionConfig(workers=1, progress=False)
+    storage = Storage.at(out_dir)
+    base_plan = list(specs) if specs is not None else dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s,
+                                                                   environments=cfg.environments)  # fmt: skip
+    unknown = sorted({s.environment for s in base_plan} - set(ENVIRONMENTS))
+    if unknown:
+        raise UserError(f"unknown environment in {unknown}")
+    plan, envs = apply_sweeps(base_plan, ENVIRONMENTS, cfg.sweeps)
+    for s in plan:
+        _load(s)  # every override is checked before anything runs
+    h, w = cfg.image_hw
+    phantoms = {name: {**env.phantom, "width": w, "height": h} for name, env in envs.items()}
+    folder = {name: "" if flat else name for name in envs}
+    requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment])) for s in plan}
+    kept = _complete_sessions(storage, plan, requests) if resume else {}
     for spec in plan:
-        path = (root if flat else root / spec.environment) / f"{spec.name}.mcap"
-        if path.exists():
-            if not overwrite:
-                raise UserError(f"{path}: exists; choose another --out or overwrite it (--force)")
-            path.unlink()
-    base = load_bench_config(None)
+        rel = f"{folder[spec.environment]}/{spec.name}.mcap".lstrip("/")
+        if spec.name not in kept and storage.exists(rel):
+            if not (overwrite or resume):
+                raise UserError(
+                    f"{storage.path(rel)}: exists; choose another --out, --resume or overwrite it (--force)"
+                )
+            storage.remove(rel)
+    storage.remove_temporaries(sorted(set(folder.values())))  # what an interrupted run left
     t0 = time.perf_counter()
-    env_entries: dict[str, Any] = {}
-    benches: dict[str, Any] = {}
-    for name in envs:
-        env_entries[name] = _write_environment(root, ENVIRONMENTS[name], cfg)
+    started_utc = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    env_entries = {}
+    for name, env in envs.items():
+        env_entries[name] = environment_files(
+            storage, env, phantoms[name], folder=name, created_utc=SIM_EPOCH_UTC
+        )
         env_entries[name]["modes_session"] = next(
             (s.name for s in plan if s.environment == name and s.role == "modes"), None
         )
-        benches[name] = replace(base, calibration=root / env_entries[name]["calibration"])
-    entries: list[dict[str, Any]] = []
-    for i, (spec, protocol) in enumerate(zip(plan, protocols, strict=True), start=1):
-        env = ENVIRONMENTS[spec.environment]
-        tags = {"environment": spec.environment, "dataset_role": spec.role, "variant": spec.variant,
-                "force_type": spec.force_type or "", "experiment": spec.experiment, "dataset_seed": cfg.seed}  # fmt: skip
-        result = run_protocol(protocol, benches[spec.environment], root if flat else root / spec.environment, seed=spec.seed,
-                              phantom_overrides=_phantom_overrides(env, cfg), tags=tags, name=spec.name)  # fmt: skip
-        entries.append(_session_entry(spec, protocol, result, root))
-        say(f"[{i}/{len(plan)}] {spec.name}: {result.status}, {result.session_s:.1f} s simulated in "
-            f"{result.wall_s:.1f} s ({protocol.summary()})")  # fmt: skip
-        _write_manifest(
-            root, cfg, env_entries, entries, time.perf_counter() - t0, package_versions(), complete=False
+    entries: dict[str, dict[str, Any]] = dict(kept)
+    timings: dict[str, dict[str, Any]] = {}
+    todo = [s for s in plan if s.name not in kept]
+    by_name = {s.name: s for s in plan}
+    say = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    if kept:
+        say(f"resume: {len(kept)} of {len(plan)} sessions complete (hashes match), recording {len(todo)}")
+    info: dict[str, Any] = {}
+
+    def manifest(complete: bool) -> str:
+        ordered = [entries[s.name] for s in plan if s.name in entries]
+        execution_doc = {**info, "started_utc": started_utc, "wall_s": round(time.perf_counter() - t0, 1),
+                         "recorded": [s.name for s in todo if s.name in timings], "kept": sorted(kept),
+                         "tasks": {k: timings[k] for k in sorted(timings)}}  # fmt: skip
+        return write_manifest(
+            storage, _manifest_doc(cfg, env_entries, ordered, complete=complete, execution=execution_doc)
         )
-    wall = time.perf_counter() - t0
-    manifest = _write_manifest(root, cfg, env_entries, entries, wall, package_versions(), complete=True)
-    return DatasetResult(root=root, manifest=manifest, sessions=tuple(entries), wall_s=wall)
+
+    tasks = [Task(key=s.name, fn=record_session, args=(SessionJob(
+        spec=s, out=storage.url, folder=folder[s.environment], calibration=env_entries[s.environment]["calibration"],
+        phantom=phantoms[s.environment], dataset_seed=cfg.seed, epoch_utc_ns=SIM_EPOCH_UTC_NS,
+        spec_sha256=requests[s.name]),)) for s in todo]  # fmt: skip
+    try:
+        with open_engine(exe, log=say) as engine:
+            info.update(engine.describe())
+            if engine.client is not None:
+                engine.write(engine.banner())
+
+            def done(outcome: TaskOutcome) -> None:
+                timings[outcome.key] = outcome.timing()
+                spec = by_name[outcome.key]
+                if outcome.ok:
+                    entries[spec.name] = outcome.value
+                    line = (f"{spec.name}: {outcome.value['status']}, {outcome.value['session_s']:.1f} s simulated "
+                            f"in {outcome.wall_s:.1f} s ({outcome.value['protocol_summary']})")  # fmt: skip
+                else:  # reported in the manifest with its error; the other sessions go on
+                    entries[spec.name] = {**asdict(spec), "overrides": list(spec.overrides), "status": "failed",
+                                          "error": outcome.error, "spec_sha256": requests[spec.name]}  # fmt: skip
+                    line = f"{spec.name}: FAILED: {outcome.error}"
+                engine.write(line) if exe.progress else say(line)
+                manifest(complete=False)
+
+            manifest(complete=False)
+            engine.run(tasks, desc="sessions", on_done=done)
+    finally:  # also on Ctrl-C, once the workers are gone: only complete files stay
+        storage.remove_temporaries(sorted(set(folder.values())))
+    path = manifest(complete=all(s.name in entries for s in plan))
+    local = storage.is_local
+    return DatasetResult(root=storage.local_path() if local else storage.url, manifest=Path(path) if local else path,
+                         sessions=tuple(entries[s.name] for s in plan), recorded=tuple(s.name for s in todo),
+                         wall_s=time.perf_counter() - t0)  # fmt: skip
 
 
-def _write_manifest(root: Path, cfg: DatasetConfig, envs: dict[str, Any], sessions: list[dict[str, Any]],
-                    wall_s: float, versions: dict[str, str], *, complete: bool) -> Path:  # fmt: skip
-    """Write manifest.json atomically (after every session, so an interrupted run still lists what it has)."""
-    doc = {
+def _complete_sessions(
+    storage: Storage, plan: Sequence[SessionSpec], requests: dict[str, str]
+) -> dict[str, dict[str, Any]]:
+    """Entries of an earlier run to keep: completed, same request hash, file on disk with the recorded hash."""
+    doc = read_manifest(storage)
+    if doc is None:
+        return {}
+    old = {s.get("name"): s for s in doc.get("sessions", [])}
+    kept = {}
+    for spec in plan:
+        e = old.get(spec.name)
+        if not e or e.get("status") != "completed" or e.get("spec_sha256") != requests[spec.name]:
+            continue
+        if storage.exists(e["file"]) and storage.sha256(e["file"]) == e.get("file_sha256"):
+            kept[spec.name] = e
+    return kept
+
+
+def _manifest_doc(cfg: DatasetConfig, envs: dict[str, Any], sessions: list[dict[str, Any]], *, complete: bool,
+                  execution: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+    from rig.session.metadata import package_versions
+
+    return {
         "format": DATASET_FORMAT,
         "version": DATASET_VERSION,
         "complete": complete,
@@ -271,17 +217,15 @@ def _write_manifest(root: Path, cfg: DatasetConfig, envs: dict[str, Any], sessio
         "seed": cfg.seed,
         "image_hw": list(cfg.image_hw),
         "natural_s": cfg.natural_s,
+        "sweeps": [{"key": s.key, "values": list(s.texts)} for s in cfg.sweeps],
         "backend": "sim",
         "generator": "rig dataset --sim (rig/dataset/generate.py)",
-        "seed_rule": "session i (0-based, recording order) uses seed * 1000 + i for the sim twins' noise",
-        "tool": _tool_geometry(),
+        "seed_rule": "session i (0-based, recording order of the plan) uses seed * 1000 + i for the sim twins' noise; "
+                     "swept copies of a session keep its seed",
+        "epoch_utc": SIM_EPOCH_UTC,
+        "tool": tool_geometry(),
         "environments": envs,
         "sessions": sessions,
-        "wall_s": round(wall_s, 1),
-        "versions": versions,
-    }
-    path = root / "manifest.json"
-    tmp = root / ".manifest.json.tmp"
-    tmp.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+        "versions": package_versions(),
+        "execution": execution,
+    }  # fmt: skip

@@ -40,12 +40,16 @@ class Environment:
 
     :param depth_scale: push depths (breathing noise) are multiplied by this, so a stiffer tissue
         sees comparable forces (the same depth would exceed the bench's force limit).
+    :param base: for an environment derived by a sweep, the environment it was derived from;
+        ``sweep``: the swept phantom parameters (see :mod:`rig.dataset.sweep`).
     """
 
     name: str
     description: str
     phantom: dict[str, Any] = field(default_factory=dict)
     depth_scale: float = 1.0
+    base: str | None = None
+    sweep: dict[str, Any] = field(default_factory=dict)
 
 
 #: the paper's two platforms: a silicone phantom and an ex-vivo heart (here a stiffer, darker slab)
@@ -89,6 +93,8 @@ class DatasetConfig:
     :param image_hw: rendered frame size (H, W), px.
     :param natural_s: length of each natural-motion baseline, s (K = 20 bins then span ≈ 0.15–3 Hz at 7 s).
     :param environments: which of :data:`ENVIRONMENTS` to record.
+    :param sweeps: phantom parameters to sweep (:class:`rig.dataset.sweep.Sweep`): the plan is
+        recorded once per combination of their values.
     """
 
     size: str = "small"
@@ -96,6 +102,7 @@ class DatasetConfig:
     image_hw: tuple[int, int] = (240, 320)
     natural_s: float = 7.0
     environments: tuple[str, ...] = ("phantom", "exvivo")
+    sweeps: tuple[Any, ...] = ()
 
     def __post_init__(self) -> None:
         if self.size not in SIZES:

@@ -41,12 +41,14 @@ def run_protocol(
     name: str | None = None,
     handle_signals: bool = False,
     live: Any = None,
+    anchor_utc_ns: int | None = None,
 ) -> SessionResult:
     """Run one session and close it; the Python entry point for scripts and dataset generators.
 
     ``protocol`` and ``bench_config`` may be objects, shipped names / paths, or None for the default
     bench. With ``handle_signals`` (main thread only) the first Ctrl-C aborts cleanly, a second one
     stops at once, and Ctrl-Z (SIGTSTP) toggles pause instead of suspending the process.
+    ``anchor_utc_ns`` (sim only) fixes the UTC time of simulated time 0 (default: now).
     """
     proto = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     bench = bench_config if isinstance(bench_config, BenchConfig) else load_bench_config(bench_config)
@@ -63,6 +65,7 @@ def run_protocol(
         tags=tags,
         name=name,
         live=live,
+        anchor_utc_ns=anchor_utc_ns,
     )
     previous: dict[int, Any] = {}
     if handle_signals and threading.current_thread() is threading.main_thread():

@@ -61,6 +61,8 @@ class SessionRunner:
     :param progress: called with a :class:`Progress` at every phase change and every 0.1 s of session time.
     :param tags: extra key → value pairs recorded in the parameters (e.g. ``environment``).
     :param live: a live view (:class:`rig.live.LiveServer`) the recorder feeds as it writes.
+    :param anchor_utc_ns: sim only: the UTC time (ns) of simulated time 0 (default: now). A dataset
+        passes a fixed epoch so that a session's bytes depend only on its protocol and seed.
     """
 
     def __init__(
@@ -78,9 +80,11 @@ class SessionRunner:
         tags: Mapping[str, Any] | None = None,
         name: str | None = None,
         live: Any = None,
+        anchor_utc_ns: int | None = None,
     ):
         self.protocol = protocol
         self.live = live
+        self.anchor_utc_ns = anchor_utc_ns
         self.bench = bench.simulated() if sim else bench
         self.sim = self.bench.all_sim
         self.seed, self.camera, self.faults = int(seed), camera, list(faults)
@@ -170,7 +174,8 @@ class SessionRunner:
             event=self._event,
             fz_log=self._fz_log,
         )
-        anchor = TimeAnchor(monotonic_ns=0, utc_ns=time.time_ns()) if self.sim else TimeAnchor.now()
+        utc0 = time.time_ns() if self.anchor_utc_ns is None else self.anchor_utc_ns
+        anchor = TimeAnchor(monotonic_ns=0, utc_ns=utc0) if self.sim else TimeAnchor.now()
         self.backend = "sim" if self.sim else ("mixed" if b.any_sim else "real")
         metadata = session_metadata(
             self.protocol,

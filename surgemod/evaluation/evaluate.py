@@ -23,20 +23,32 @@ from __future__ import annotations
 import argparse
 import fnmatch
 import json
+import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from execution import (
+    ExecutionConfig,
+    Ref,
+    Task,
+    TaskOutcome,
+    add_execution_arguments,
+    execution_config,
+    open_engine,
+)
+from execution.storage import Storage
 from surgemod.cli import Subcommand, out_dir, register
 from surgemod.errors import InputFileError
 from surgemod.evaluation.config import EnvContext, EvaluateConfig
 from surgemod.evaluation.groundtruth import CameraModel, ToolGeometry, read_streams
-from surgemod.evaluation.scoring import ClipScore, ControlScore, score_control, score_session
+from surgemod.evaluation.scoring import ClipScore, ControlScore
 from surgemod.evaluation.segments import prepare, session_clip
 from surgemod.masks import load_mask
 from surgemod.modes import ModeBasis, ModeConfig
@@ -63,16 +75,17 @@ class Evaluation:
     textures: dict[str, Any] = field(default_factory=dict)
 
 
-def load_manifest(root: str | Path) -> dict[str, Any]:
-    """Read and check DIR/manifest.json of a dataset written by ``rig dataset``."""
-    path = Path(root) / "manifest.json"
-    if not path.is_file():
+def load_manifest(root: str | Path | Storage) -> dict[str, Any]:
+    """Read and check DIR/manifest.json of a dataset written by ``rig dataset`` (a path or fsspec URL)."""
+    data = root if isinstance(root, Storage) else Storage.at(root)
+    path = Path(data.path("manifest.json"))
+    if not data.exists("manifest.json"):
         raise InputFileError(
             path, "no dataset manifest here (generate one with `rig dataset --sim --out DIR`)"
         )
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+        doc = json.loads(data.read_bytes("manifest.json"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputFileError(path, f"not a JSON manifest ({exc})") from exc
     if doc.get("format") != "surgebench-dataset" or doc.get("version") != 1:
         raise InputFileError(path, "not a surgebench-dataset version 1 manifest")
@@ -114,23 +127,26 @@ def evaluate_dataset(
     out_dir: str | Path | None = None,
     *,
     config: EvaluateConfig | None = None,
+    execution: ExecutionConfig | None = None,
     log: Callable[[str], None] | None = None,
 ) -> Evaluation:
     """Score every completed poke session of the dataset at ``root``; write the report into ``out_dir``.
 
-    ``out_dir`` defaults to ``root/report``; the tables (Markdown and JSON) and figures are written by
-    :func:`surgemod.evaluation.report.write_report`, the modes of each environment as ``modes_<env>.npz``.
+    ``root`` and ``out_dir`` may be paths or fsspec URLs; ``out_dir`` defaults to ``root/report``.
+    The tables (Markdown and JSON) and figures are written by :func:`surgemod.evaluation.report.write_report`,
+    the modes of each environment as ``modes_<env>.npz``, how it was computed into ``run.json``.
+    Each environment's modes and each session's scores are tasks of ``execution`` (default: in this
+    process); a failing session is listed in ``skipped`` with its error and the others go on.
     """
+    from surgemod.evaluation.jobs import EnvJob, ScoreJob, environment_task, score_task
     from surgemod.evaluation.report import write_report
-    from surgemod.threads import blas_threads
 
     cfg = config or EvaluateConfig()
-    root = Path(root)
-    out = Path(out_dir) if out_dir is not None else root / "report"
+    exe = execution or ExecutionConfig(workers=1, progress=False)
+    data = Storage.at(root)
+    report = Storage.at(out_dir if out_dir is not None else f"{data.url.rstrip('/')}/report")
     say = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    doc = load_manifest(root)
-    series_dir = out / "series"
-    series_dir.mkdir(parents=True, exist_ok=True)
+    doc = load_manifest(data)
     t0 = time.perf_counter()
     wanted = [
         s
@@ -139,45 +155,87 @@ def evaluate_dataset(
     ]
     skipped = [f"{s['name']}: {s['status']}" for s in wanted if s["status"] != "completed"]
     sessions = [s for s in wanted if s["status"] == "completed"]
+    tasks: list[Task] = []
+    env_of = {s["name"]: s["environment"] for s in sessions}
+    for env_name, entry in doc["environments"].items():
+        todo = [s for s in sessions if s["environment"] == env_name and s["role"] != "modes"]
+        base = next((s for s in sessions if s["name"] == entry.get("modes_session")), None)
+        if not todo:
+            continue
+        if base is None:
+            skipped += [f"{s['name']}: no natural-motion session for {env_name}" for s in todo]
+            continue
+        tasks.append(Task(key=f"modes:{env_name}", fn=environment_task,
+                          args=(EnvJob(root=data.url, name=env_name, manifest=doc, base=base, config=cfg),)))  # fmt: skip
+        first_poke = next((s["name"] for s in todo if s["role"] == "poke"), None)
+        for spec in todo:
+            job = ScoreJob(root=data.url, report=report.url, spec=spec, config=cfg,
+                           textures=cfg.plots and spec["name"] == first_poke)  # fmt: skip
+            tasks.append(Task(key=spec["name"], fn=score_task, args=(job, Ref(f"modes:{env_name}"))))
+    report.remove_temporaries([""])
+    with open_engine(exe, log=say) as engine:
+        if engine.client is not None:
+            engine.write(engine.banner())
+        info = engine.describe()
+
+        def done(o: TaskOutcome) -> None:
+            if not o.ok:
+                line = f"{o.key}: FAILED: {o.error}"
+            elif o.key.startswith("modes:"):
+                m = o.value.modes
+                line = (f"{o.key[6:]}: {m.n_modes} modes ({m.n_frames} frames, {m.freqs_hz.min():.2f}-"
+                        f"{m.freqs_hz.max():.2f} Hz, {o.wall_s:.1f} s)")  # fmt: skip
+            elif o.value.control is not None:
+                line = f"{o.key}: no-contact control, predicted |F| std {o.value.control.pred_norm_std:.4g} ({o.wall_s:.1f} s)"
+            else:
+                line = "; ".join(
+                    f"{c.clip_id}: CC norm {c.metrics['norm']['ncc']:.3f} (lag {c.metrics['norm']['lag_s']:+.2f} s), "
+                    f"u {c.metrics['u']['ncc']:.3f}, v {c.metrics['v']['ncc']:.3f}"
+                    for c in o.value.scores
+                )
+                line = f"{line or o.key + ': no clips'} ({o.wall_s:.1f} s)"
+            engine.write(line) if exe.progress else say(line)
+
+        try:
+            outcomes = engine.run(tasks, desc="sessions", on_done=done)
+        finally:
+            report.remove_temporaries([""])
     scores: list[ClipScore] = []
     controls: list[ControlScore] = []
     modes: dict[str, ModeBasis] = {}
     textures: dict[str, Any] = {}
-    with blas_threads(1):  # small SVD/QR calls: faster single-threaded (surgemod/threads.py)
-        for env_name, entry in doc["environments"].items():
-            todo = [s for s in sessions if s["environment"] == env_name and s["role"] != "modes"]
-            base = next((s for s in sessions if s["name"] == entry.get("modes_session")), None)
-            if not todo:
-                continue
-            if base is None:
-                skipped += [f"{s['name']}: no natural-motion session for {env_name}" for s in todo]
-                continue
-            t1 = time.perf_counter()
-            env = load_environment(root, env_name, doc)
-            env = replace(env, modes=environment_modes(env, base, root, cfg))
-            assert env.modes is not None
-            modes[env_name] = env.modes
-            env.modes.save(out / f"modes_{env_name}.npz")
-            say(f"{env_name}: {env.modes.n_modes} modes from {base['name']} ({env.modes.n_frames} frames, "
-                f"{env.modes.freqs_hz.min():.2f}-{env.modes.freqs_hz.max():.2f} Hz, {time.perf_counter() - t1:.1f} s)")  # fmt: skip
-            for spec in todo:
-                t1 = time.perf_counter()
-                if spec["role"] == "control":
-                    controls.append(score_control(spec, env, root, cfg, series_dir))
-                    say(f"{spec['name']}: no-contact control, predicted |F| std {controls[-1].pred_norm_std:.4g} "
-                        f"({time.perf_counter() - t1:.1f} s)")  # fmt: skip
-                    continue
-                new = score_session(spec, env, root, cfg, series_dir, textures if cfg.plots else None)
-                scores += new
-                for c in new:
-                    m = c.metrics
-                    say(f"{c.clip_id}: CC norm {m['norm']['ncc']:.3f} (lag {m['norm']['lag_s']:+.2f} s), "
-                        f"u {m['u']['ncc']:.3f}, v {m['v']['ncc']:.3f} ({time.perf_counter() - t1:.1f} s)")  # fmt: skip
+    for o in outcomes:  # the tasks' order (the manifest's), whatever order they finished in
+        if not o.ok:
+            skipped.append(f"{o.key}: {'not scored' if o.skipped else 'failed'}: {o.error}")
+        elif o.key.startswith("modes:"):
+            modes[o.key[6:]] = o.value.modes
+        elif o.value.control is not None:
+            controls.append(o.value.control)
+        else:
+            scores += o.value.scores
+            if o.value.textures is not None:
+                textures.setdefault(env_of[o.key], o.value.textures)
     controls = [_with_ratio(c, scores) for c in controls]
-    ev = Evaluation(root=root, out_dir=out, config=cfg, scores=tuple(scores), controls=tuple(controls), modes=modes,
-                    skipped=tuple(skipped), wall_s=time.perf_counter() - t0, textures=textures)  # fmt: skip
-    write_report(ev, doc)
+    with tempfile.TemporaryDirectory(prefix="surgemod-report-") as tmp:
+        local_out = report.local_path() if report.is_local else Path(tmp)
+        for env_name, m in modes.items():
+            m.save(local_out / f"modes_{env_name}.npz")
+        ev = Evaluation(root=Path(data.root), out_dir=local_out, config=cfg, scores=tuple(scores), controls=tuple(controls),
+                        modes=modes, skipped=tuple(skipped), wall_s=time.perf_counter() - t0, textures=textures)  # fmt: skip
+        write_report(ev, doc)
+        _record_execution(local_out / "run.json", info, outcomes)
+        if not report.is_local:
+            report.put_tree(local_out)
     return ev
+
+
+def _record_execution(path: Path, info: dict[str, Any], outcomes: list[TaskOutcome]) -> None:
+    """Add how the evaluation was computed (and each task's wall time and worker) to the report's run.json."""
+    doc = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    doc["execution"] = {**info, "tasks": {o.key: o.timing() for o in outcomes}}
+    tmp = path.with_name(f".tmp-{path.name}")
+    tmp.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
 
 
 def _with_ratio(c: ControlScore, scores: list[ClipScore]) -> ControlScore:
@@ -192,9 +250,10 @@ def _with_ratio(c: ControlScore, scores: list[ClipScore]) -> ControlScore:
 
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "dataset", type=Path, help="dataset directory written by `rig dataset` (holds manifest.json)"
+        "dataset", help="dataset folder or fsspec URL written by `rig dataset` (holds manifest.json)"
     )
-    p.add_argument("--out", type=out_dir, help="report folder, created if missing (default DATASET/report)")
+    p.add_argument("--out", type=_report_location,
+                   help="report folder (created if missing) or fsspec URL (default DATASET/report)")  # fmt: skip
     p.add_argument(
         "--method",
         choices=["A", "B", "C", "disp", "vel", "acc"],
@@ -224,16 +283,27 @@ def _args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
     p.add_argument("--quiet", action="store_true", help="no per-session lines")
+    add_execution_arguments(p)
+
+
+def _report_location(value: str) -> str:
+    """argparse type of --out: a folder (created, checked writable) or an fsspec URL (checked by fsspec)."""
+    if "://" in value and not value.startswith("file://"):
+        return value
+    return str(out_dir(value[len("file://") :] if value.startswith("file://") else value))
 
 
 def _run(a: argparse.Namespace) -> int:
-    if not a.dataset.is_dir():
-        raise InputFileError(a.dataset, "no such dataset directory")
+    data = Storage.at(a.dataset)
+    if data.is_local and not data.local_path().is_dir():
+        raise InputFileError(Path(a.dataset), "no such dataset directory")
     cfg = EvaluateConfig(k=a.k, method=a.method, max_lag_s=a.max_lag_s, roi_size_mm=a.roi_size_mm,
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
                          paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only)  # fmt: skip
-    ev = evaluate_dataset(a.dataset, a.out, config=cfg, log=(lambda s: None) if a.quiet else None)
-    print((ev.out_dir / "tables.md").read_text(encoding="utf-8"))
+    report = Storage.at(a.out if a.out is not None else f"{data.url.rstrip('/')}/report")
+    evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),
+                     log=(lambda s: None) if a.quiet else None)  # fmt: skip
+    print(report.read_bytes("tables.md").decode("utf-8"))
     return 0
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from calibration.bundle import CalibrationBundle, project_forces
 from rig.cli.dataset import add_parser
-from rig.dataset.generate import (
+from rig.dataset import (
     ENVIRONMENTS,
     DatasetConfig,
     SessionSpec,

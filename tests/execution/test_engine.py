@@ -102,37 +102,34 @@ def test_unreachable_scheduler_is_one_error(tmp_path) -> None:
             pass
 
 
-SLURM_TOML = """
-[slurm]
-queue = "cpu"
-account = "mylab"
-cores = 8
-processes = 8
-memory = "32GB"
-walltime = "02:00:00"
-job_script_prologue = ["source ~/surgebench/.venv/bin/activate"]
+def readme_slurm_toml() -> str:
+    """The cluster TOML the README shows (its only ``toml`` block)."""
+    import re
+    from pathlib import Path
 
-[scale]
-jobs = 4
-"""
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    (block,) = re.findall(r"^```toml\n(.*?)^```", readme, re.S | re.M)
+    return block
 
 
 def test_slurm_settings_make_a_job_script(tmp_path) -> None:
-    """The TOML's [slurm] table is SLURMCluster's arguments: the job script dask-jobqueue would submit."""
+    """The README's TOML: [slurm] is SLURMCluster's arguments, giving the job script dask-jobqueue would submit."""
     from dask_jobqueue import SLURMCluster
 
+    text = readme_slurm_toml()
     path = tmp_path / "slurm.toml"
-    path.write_text(SLURM_TOML)
+    path.write_text(text)
     s = load_slurm_settings(path)
-    assert s.jobs == 4 and s.cluster_kwargs["cores"] == 8
+    assert s.jobs == 4 and s.cluster_kwargs["cores"] == 16
     with SLURMCluster(**s.cluster_kwargs) as cluster:  # starts a scheduler here; submits nothing until scaled
         script = cluster.job_script()
-    assert "#SBATCH -p cpu" in script and "#SBATCH -A mylab" in script and "#SBATCH -t 02:00:00" in script
-    assert "source ~/surgebench/.venv/bin/activate" in script and "--nworkers 8" in script
-    path.write_text(SLURM_TOML.replace("queue =", "queeue ="))
+    assert "#SBATCH -p cpu" in script and "#SBATCH -A mylab" in script and "#SBATCH -t 04:00:00" in script
+    assert "source /shared/surgebench/.venv/bin/activate" in script and "--nworkers 16" in script
+    assert """PRE_SPAWN_ENVIRON='{"OMP_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}'""" in script
+    path.write_text(text.replace("queue =", "queeue ="))
     with pytest.raises(ClusterConfigError, match=r"\[slurm\]: unknown key\(s\) \['queeue'\]"):
         load_slurm_settings(path)
-    path.write_text(SLURM_TOML.replace("jobs = 4", "jobs = 0"))
+    path.write_text(text.replace("jobs = 4", "jobs = 0"))
     with pytest.raises(ClusterConfigError, match=r"\[scale\] jobs: expected a job count, got 0"):
         load_slurm_settings(path)
 

@@ -1,0 +1,101 @@
+"""Benchmark: dataset generation and evaluation on 1 and 2 workers, side by side in one run (not in CI).
+
+Records the dataset with ``--workers 1`` (in this process, today's path) and ``--workers 2`` (a
+local Dask cluster of two processes), checks that the two manifests' result parts and every
+session's content hash are equal, then evaluates it both ways and checks the tables are identical.
+Prints wall times and the speed-up (goal >= 1.8x on 2 idle cores), and the engine's per-task cost:
+scheduling no-op tasks on the 2-worker cluster against calling them in this process.
+
+Run:  .venv/bin/python bench/bench_scaleout.py --size paper --out scaleout     (≈ 12 + 6 min × 1.5)
+      .venv/bin/python bench/bench_scaleout.py --size small --out scaleout     (a few minutes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def noop(i: int) -> int:
+    """The task of the overhead measurement."""
+    return i
+
+
+def overhead(n: int, workers: int) -> tuple[float, float, float]:
+    """(cluster start s, per-task s on the cluster, per-task s in this process) for ``n`` no-op tasks."""
+    from execution import ExecutionConfig, Task, open_engine
+
+    tasks = [Task(key=f"noop{i}", fn=noop, args=(i,)) for i in range(n)]
+    with open_engine(ExecutionConfig(workers=1, progress=False)) as here:
+        t0 = time.perf_counter()
+        here.run(tasks)
+        local = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    with open_engine(ExecutionConfig(workers=workers, progress=False)) as engine:
+        start = time.perf_counter() - t0
+        engine.run(tasks[:20])  # warm: the workers import the task's module once
+        t0 = time.perf_counter()
+        engine.run([Task(key=f"again{i}", fn=noop, args=(i,)) for i in range(n)])
+        per = (time.perf_counter() - t0) / n
+    return start, per, local
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", choices=["small", "paper"], default="paper", help="dataset size (default paper)")
+    p.add_argument("--out", type=Path, default=Path("scaleout_bench"), help="working directory (replaced)")
+    p.add_argument("--workers", type=int, default=2, help="the parallel run's worker count (default 2)")
+    p.add_argument("--noop-tasks", type=int, default=500, help="no-op tasks for the overhead figure")
+    p.add_argument("--skip-generation", action="store_true", help="evaluate the dataset already in OUT/w1")
+    a = p.parse_args(argv)
+
+    from execution import ExecutionConfig
+    from rig.dataset import DatasetConfig, generate_dataset, result_view
+    from surgemod.evaluation import EvaluateConfig, evaluate_dataset
+
+    cfg = DatasetConfig(size=a.size)
+    say = lambda line: None  # noqa: E731 - quiet runs
+    rows = []
+    if not a.skip_generation:
+        shutil.rmtree(a.out, ignore_errors=True)
+        times = {}
+        for w in (1, a.workers):
+            t0 = time.perf_counter()
+            generate_dataset(
+                a.out / f"w{w}", cfg, execution=ExecutionConfig(workers=w, progress=False), log=say
+            )
+            times[w] = time.perf_counter() - t0
+        docs = [
+            result_view(json.loads((a.out / f"w{w}" / "manifest.json").read_text())) for w in (1, a.workers)
+        ]
+        rows.append(("generation", times[1], times[a.workers], docs[0] == docs[1]))
+    times, tables = {}, {}
+    for w in (1, a.workers):
+        t0 = time.perf_counter()
+        evaluate_dataset(a.out / "w1", a.out / f"report_w{w}", config=EvaluateConfig(plots=False),
+                         execution=ExecutionConfig(workers=w, progress=False), log=say)  # fmt: skip
+        times[w] = time.perf_counter() - t0
+        tables[w] = (a.out / f"report_w{w}" / "tables.json").read_bytes()
+    rows.append(("evaluation", times[1], times[a.workers], tables[1] == tables[a.workers]))
+    start, per, local = overhead(a.noop_tasks, a.workers)
+
+    print(f"\n{a.size} dataset, {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f} at the end)")
+    print(f"{'step':<12}{'1 worker s':>12}{f'{a.workers} workers s':>14}{'speed-up':>10}  identical")
+    for name, t1, tn, same in rows:
+        print(f"{name:<12}{t1:>12.1f}{tn:>14.1f}{t1 / tn:>9.2f}x  {'yes' if same else 'NO'}")
+    print(f"engine: {a.workers}-worker cluster starts in {start:.2f} s; a no-op task costs {per * 1e3:.2f} ms on it "
+          f"vs {local * 1e6:.1f} µs in this process ({a.noop_tasks} tasks)")  # fmt: skip
+    goal = all(t1 / tn >= 1.8 for _, t1, tn, _ in rows)
+    print(f"goal >= 1.8x on 2 cores: {'met' if goal else 'NOT met'}")
+    return 0 if all(r[3] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -114,3 +114,29 @@ def test_interrupted_dataset_resumes_with_only_the_missing_sessions(tmp_path) ->
     for env in ("phantom", "exvivo"):
         for f in ("calibration.json", "organ_mask.png"):
             assert (part / env / f).read_bytes() == (ref / env / f).read_bytes()
+
+
+@pytest.mark.slow
+def test_an_fsspec_url_gets_the_same_session_as_a_folder(tmp_path) -> None:
+    """memory:// (no local path: the worker records locally, then uploads under a temporary name) vs a folder."""
+    import fsspec
+
+    from rig.dataset import DatasetConfig, SessionSpec, generate_dataset
+    from rig.dataset.digest import content_sha256
+
+    spec = SessionSpec(name="phantom_control_static", environment="phantom", role="control", protocol="natural_motion",
+                       experiment="control", variant="static", overrides=("pumping.enabled=false", "protocol.lead_in_s=1"),
+                       seed=5)  # fmt: skip
+    cfg = DatasetConfig(image_hw=(96, 128), environments=("phantom",))
+    url = "memory://surgebench-test-dataset"
+    remote = generate_dataset(url, cfg, specs=[spec], log=lambda line: None)
+    local = generate_dataset(tmp_path, cfg, specs=[spec], log=lambda line: None)
+    assert remote.ok and local.ok and remote.root == url
+    fs = fsspec.filesystem("memory")
+    copy = tmp_path / "from_memory.mcap"
+    copy.write_bytes(fs.cat_file("/surgebench-test-dataset/phantom/phantom_control_static.mcap"))
+    assert content_sha256(copy) == content_sha256(tmp_path / "phantom" / "phantom_control_static.mcap")
+    assert remote.sessions[0]["content_sha256"] == local.sessions[0]["content_sha256"]
+    assert not [p for p in fs.find("/surgebench-test-dataset") if "/.tmp-" in p]
+    assert json.loads(fs.cat_file("/surgebench-test-dataset/manifest.json"))["complete"]
+    fs.rm("/surgebench-test-dataset", recursive=True)

@@ -12,6 +12,12 @@ The per-session steps are in :mod:`surgemod.evaluation.scoring`; :mod:`surgemod.
 paper's tables and figures. No-contact control sessions are estimated too: their force should stay
 flat, and their spread is reported relative to the poke sessions'.
 
+Each environment's modes and each session's scores are tasks of the execution layer
+(:mod:`execution`; the worker side is :mod:`surgemod.evaluation.jobs`): in this process, on local
+worker processes, a Dask scheduler or Slurm. Results are gathered in the manifest's order, so the
+tables are the same bytes wherever they ran; ``run.json`` says how (``execution``). The force
+textures of the figure come from each environment's first poke session.
+
 Example::
 
     rig dataset --sim --out data --size small

@@ -214,7 +214,9 @@ def open_engine(
     with contextlib.ExitStack() as stack:
         if cfg.scheduler is not None:
             try:
-                client = stack.enter_context(Client(cfg.scheduler, timeout=f"{cfg.wait_workers_s}s"))
+                client = stack.enter_context(
+                    Client(cfg.scheduler, timeout=f"{min(10.0, cfg.wait_workers_s)}s")
+                )
             except (OSError, TimeoutError) as exc:
                 raise SchedulerUnreachableError(cfg.scheduler, f"no scheduler answered ({exc})") from exc
             mode = "scheduler"

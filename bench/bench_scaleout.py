@@ -54,13 +54,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="the parallel run's worker count (default 2)")
     p.add_argument("--noop-tasks", type=int, default=500, help="no-op tasks for the overhead figure")
     p.add_argument("--skip-generation", action="store_true", help="evaluate the dataset already in OUT/w1")
+    p.add_argument(
+        "--only", action="append", metavar="GLOB", help="only the plan's sessions matching (repeatable)"
+    )
+    p.add_argument("--image-size", metavar="WxH", help="rendered frame size (default 320x240)")
+    p.add_argument("--overhead-only", action="store_true", help="only the engine's per-task overhead")
     a = p.parse_args(argv)
 
+    import fnmatch
+
     from execution import ExecutionConfig
-    from rig.dataset import DatasetConfig, generate_dataset, result_view
+    from rig.dataset import DatasetConfig, dataset_plan, generate_dataset, result_view
     from surgemod.evaluation import EvaluateConfig, evaluate_dataset
 
-    cfg = DatasetConfig(size=a.size)
+    if a.overhead_only:
+        start, per, local = overhead(a.noop_tasks, a.workers)
+        print(f"engine: {a.workers}-worker cluster starts in {start:.2f} s; a no-op task costs {per * 1e3:.2f} ms "
+              f"on it vs {local * 1e6:.1f} µs in this process ({a.noop_tasks} tasks; load {os.getloadavg()[0]:.1f})")  # fmt: skip
+        return 0
+    kw = {}
+    if a.image_size:
+        w, h = (int(v) for v in a.image_size.split("x"))
+        kw["image_hw"] = (h, w)
+    cfg = DatasetConfig(size=a.size, **kw)
+    plan = dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s, environments=cfg.environments)
+    if a.only:
+        plan = [s for s in plan if any(fnmatch.fnmatch(s.name, g) for g in a.only)]
     say = lambda line: None  # noqa: E731 - quiet runs
     rows = []
     if not a.skip_generation:
@@ -86,7 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(("evaluation", times[1], times[a.workers], tables[1] == tables[a.workers]))
     start, per, local = overhead(a.noop_tasks, a.workers)
 
-    print(f"\n{a.size} dataset, {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f} at the end)")
+    print(
+        f"\n{a.size} dataset ({len(plan)} sessions), {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f} at the end)"
+    )
     print(f"{'step':<12}{'1 worker s':>12}{f'{a.workers} workers s':>14}{'speed-up':>10}  identical")
     for name, t1, tn, same in rows:
         print(f"{name:<12}{t1:>12.1f}{tn:>14.1f}{t1 / tn:>9.2f}x  {'yes' if same else 'NO'}")

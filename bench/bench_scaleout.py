@@ -87,9 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         times = {}
         for w in (1, a.workers):
             t0 = time.perf_counter()
-            generate_dataset(
-                a.out / f"w{w}", cfg, execution=ExecutionConfig(workers=w, progress=False), log=say
-            )
+            exe = ExecutionConfig(workers=w, progress=False)
+            generate_dataset(a.out / f"w{w}", cfg, specs=plan, execution=exe, log=say)
             times[w] = time.perf_counter() - t0
         docs = [
             result_view(json.loads((a.out / f"w{w}" / "manifest.json").read_text())) for w in (1, a.workers)

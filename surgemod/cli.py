@@ -433,9 +433,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (EstimatorError, ExecutionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return int(getattr(exc, "exit_code", 2))
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
     except OSError as exc:  # unreadable input, unwritable output
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)

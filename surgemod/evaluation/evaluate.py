@@ -307,8 +307,12 @@ def _run(a: argparse.Namespace) -> int:
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
                          paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only)  # fmt: skip
     report = Storage.at(a.out if a.out is not None else f"{data.url.rstrip('/')}/report")
-    evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),
-                     log=(lambda s: None) if a.quiet else None)  # fmt: skip
+    try:
+        evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),
+                         log=(lambda s: None) if a.quiet else None)  # fmt: skip
+    except KeyboardInterrupt:  # the tasks are cancelled and the temporary files gone: only complete files
+        print(f"interrupted: {report.url} holds no complete report; run it again", file=sys.stderr)
+        return 130
     print(report.read_bytes("tables.md").decode("utf-8"))
     return 0
 

@@ -19,7 +19,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q --doctest-modules drivers sim rig calibration surgemod execution
+	$(PY) -m pytest -q --doctest-modules drivers sim rig calibration surgemod
 	$(PY) -m pytest -q
 
 ## test-fast: the suite without the tests marked slow

@@ -30,7 +30,7 @@ def noop(i: int) -> int:
 
 def overhead(n: int, workers: int) -> tuple[float, float, float]:
     """(cluster start s, per-task s on the cluster, per-task s in this process) for ``n`` no-op tasks."""
-    from execution import ExecutionConfig, Task, open_engine
+    from rig.execution import ExecutionConfig, Task, open_engine
 
     tasks = [Task(key=f"noop{i}", fn=noop, args=(i,)) for i in range(n)]
     with open_engine(ExecutionConfig(workers=1, progress=False)) as here:
@@ -63,8 +63,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import fnmatch
 
-    from execution import ExecutionConfig
     from rig.dataset import DatasetConfig, dataset_plan, generate_dataset, result_view
+    from rig.execution import ExecutionConfig
     from surgemod.evaluation import EvaluateConfig, evaluate_dataset
 
     if a.overhead_only:

@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from execution.errors import ExecutionError
+from rig.execution.errors import ExecutionError
 from surgemod.errors import ConfigError, EstimatorError
 
 __all__ = ["Subcommand", "register", "SUBCOMMANDS", "EXTRA_SUBCOMMAND_MODULES", "build_parser", "main"]
@@ -253,18 +253,9 @@ def _solve_args(p: argparse.ArgumentParser, *, roi_required: bool) -> None:
         required=roi_required,
         help="region of interest: box x,y,w,h or polygon x1,y1;x2,y2;... (pixels)",
     )
-    p.add_argument(
-        "--method",
-        choices=["A", "B", "C", "disp", "vel", "acc"],
-        default="A",
-        help="force estimator (default A)",
-    )
+    p.add_argument("--method", choices=["A", "B", "C", "disp", "vel", "acc"], default="A", help="force estimator (default A)")
     p.add_argument("--xi", type=float, default=0.1, help="modal damping ratio for B and C (default 0.1)")
-    p.add_argument(
-        "--rcond",
-        type=float,
-        help="relative singular-value cut-off of the ROI basis (default 1e-2; 1e-6 = rank only)",
-    )
+    p.add_argument("--rcond", type=float, help="relative singular-value cut-off of the ROI basis (default 1e-2; 1e-6 = rank only)")
     p.add_argument(
         "--residual",
         type=float,
@@ -393,8 +384,6 @@ register(
         description="Per-pixel force textures over the organ mask drawn over the clip.",
     )
 )
-# `surgemod evaluate` goes here (register(Subcommand(name="evaluate", ...))) or in a module listed
-# in EXTRA_SUBCOMMAND_MODULES.
 
 
 def _version() -> str:

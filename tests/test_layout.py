@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("drivers", "sim", "rig", "calibration", "surgemod", "execution")
+PACKAGES = ("drivers", "sim", "rig", "calibration", "surgemod")
 MAX_MODULE_LINES = 450  # house style: split a module as it passes ~400–500 lines, along named seams
 
 #: dotted names of the flat layout before the job folders (drivers/sri_codec.py, rig/runner.py, ...)

@@ -34,10 +34,10 @@ def _image_size(text: str) -> tuple[int, int]:
 
 def cmd_dataset(args: argparse.Namespace) -> int:
     """Generate the dataset; exit code 0 when every session completed, 1 otherwise, 130 on Ctrl-C."""
-    from execution import execution_config
-    from execution.storage import Storage
     from rig.dataset import ENVIRONMENTS, DatasetConfig, dataset_plan, generate_dataset
     from rig.dataset.sweep import apply_sweeps, parse_sweep
+    from rig.execution import execution_config
+    from rig.execution.storage import Storage
 
     if not args.sim:
         raise UserError("rig dataset records on the simulated bench only: pass --sim")
@@ -82,7 +82,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Add ``rig dataset`` to the rig CLI."""
-    from execution import add_execution_arguments
+    from rig.execution import add_execution_arguments
 
     p = subparsers.add_parser(
         "dataset", help="record a simulated dataset with the paper's design (for surgemod evaluate)",

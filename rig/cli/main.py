@@ -39,7 +39,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     errors: list[type[BaseException]] = [UserError, DriverError, RecorderError]
     from calibration.errors import CalibrationError
-    from execution.errors import ExecutionError
+    from rig.execution.errors import ExecutionError
     from surgemod.errors import EstimatorError
 
     errors += [CalibrationError, EstimatorError, ExecutionError]

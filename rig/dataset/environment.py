@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from execution.storage import Storage
 from rig.dataset.plan import Environment
+from rig.execution.storage import Storage
 
 __all__ = ["environment_files", "make_calibration_bundle", "organ_polygon_px", "tool_geometry"]
 

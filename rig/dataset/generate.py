@@ -33,8 +33,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from execution import ExecutionConfig, Task, TaskOutcome, open_engine
-from execution.storage import Storage
 from rig.dataset.digest import spec_sha256
 from rig.dataset.environment import environment_files, tool_geometry
 from rig.dataset.manifest import DATASET_FORMAT, DATASET_VERSION, read_manifest, write_manifest
@@ -43,6 +41,8 @@ from rig.dataset.plan import load_spec_protocol as _load
 from rig.dataset.record import SessionJob, record_session
 from rig.dataset.sweep import apply_sweeps
 from rig.errors import UserError
+from rig.execution import ExecutionConfig, Task, TaskOutcome, open_engine
+from rig.execution.storage import Storage
 
 __all__ = ["SIM_EPOCH_UTC_NS", "DatasetResult", "generate_dataset"]
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from execution.storage import Storage
 from rig.errors import UserError
+from rig.execution.storage import Storage
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "read_manifest", "result_view", "write_manifest"]
 

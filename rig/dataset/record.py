@@ -17,9 +17,9 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from execution.storage import TMP_PREFIX, Storage
 from rig.dataset.digest import content_sha256, file_sha256
 from rig.dataset.plan import SessionSpec, load_spec_protocol
+from rig.execution.storage import TMP_PREFIX, Storage
 
 __all__ = ["SessionJob", "record_session"]
 

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from execution import (
+from rig.execution import (
     ExecutionConfig,
     Ref,
     Task,
@@ -49,7 +49,7 @@ from execution import (
     execution_config,
     open_engine,
 )
-from execution.storage import Storage
+from rig.execution.storage import Storage
 from surgemod.cli import Subcommand, out_dir, register
 from surgemod.errors import InputFileError
 from surgemod.evaluation.config import EnvContext, EvaluateConfig

@@ -15,8 +15,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from execution.storage import TMP_PREFIX, Storage
-from execution.tasks import on_worker
+from rig.execution.storage import TMP_PREFIX, Storage
+from rig.execution.tasks import on_worker
 from surgemod.evaluation.config import EnvContext, EvaluateConfig
 from surgemod.evaluation.scoring import ClipScore, ControlScore
 

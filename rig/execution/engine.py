@@ -16,9 +16,9 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from execution.config import ExecutionConfig, load_slurm_settings
-from execution.errors import ClusterConfigError, SchedulerUnreachableError
-from execution.tasks import Ref, Task, TaskOutcome, call_task
+from rig.execution.config import ExecutionConfig, load_slurm_settings
+from rig.execution.errors import ClusterConfigError, SchedulerUnreachableError
+from rig.execution.tasks import Ref, Task, TaskOutcome, call_task
 
 __all__ = ["WORKER_CONFIG", "Engine", "open_engine"]
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from execution.errors import ClusterConfigError
+from rig.execution.errors import ClusterConfigError
 
 __all__ = [
     "ExecutionConfig",

@@ -8,7 +8,7 @@ raises is an outcome with its error (the others go on); a task whose worker dies
 another by the Dask scheduler. The package knows nothing of the bench or the estimator (an
 import-linter contract says so), and imports Dask only when a cluster is asked for.
 
->>> from execution import ExecutionConfig, Task, open_engine
+>>> from rig.execution import ExecutionConfig, Task, open_engine
 >>> with open_engine(ExecutionConfig(workers=1, progress=False)) as engine:
 ...     [o.value for o in engine.run([Task(key="a", fn=abs, args=(-2,)), Task(key="b", fn=abs, args=(3,))])]
 [2, 3]
@@ -34,17 +34,17 @@ __all__ = [
 ]
 
 _WHERE = {
-    "ClusterConfigError": "execution.errors",
-    "ExecutionError": "execution.errors",
-    "ExecutionConfig": "execution.config",
-    "add_execution_arguments": "execution.config",
-    "execution_config": "execution.config",
-    "Engine": "execution.engine",
-    "Ref": "execution.tasks",
-    "Task": "execution.tasks",
-    "TaskOutcome": "execution.tasks",
-    "open_engine": "execution.engine",
-    "on_worker": "execution.tasks",
+    "ClusterConfigError": "rig.execution.errors",
+    "ExecutionError": "rig.execution.errors",
+    "ExecutionConfig": "rig.execution.config",
+    "add_execution_arguments": "rig.execution.config",
+    "execution_config": "rig.execution.config",
+    "Engine": "rig.execution.engine",
+    "Ref": "rig.execution.tasks",
+    "Task": "rig.execution.tasks",
+    "TaskOutcome": "rig.execution.tasks",
+    "open_engine": "rig.execution.engine",
+    "on_worker": "rig.execution.tasks",
 }
 
 
@@ -52,7 +52,7 @@ def __getattr__(name: str) -> Any:
     """Import a public name on first use (PEP 562): importing the package stays cheap."""
     if name in _WHERE:
         return getattr(importlib.import_module(_WHERE[name]), name)
-    raise AttributeError(f"module 'execution' has no attribute {name!r}")
+    raise AttributeError(f"module 'rig.execution' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:

@@ -6,10 +6,10 @@ import os
 
 import pytest
 
-from execution import ExecutionConfig, Ref, Task, open_engine
-from execution.config import load_slurm_settings
-from execution.errors import ClusterConfigError, ExecutionError
-from execution.storage import Storage
+from rig.execution import ExecutionConfig, Ref, Task, open_engine
+from rig.execution.config import load_slurm_settings
+from rig.execution.errors import ClusterConfigError, ExecutionError
+from rig.execution.storage import Storage
 
 
 def square(x: int) -> int:
@@ -107,7 +107,7 @@ def readme_slurm_toml() -> str:
     import re
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    readme = (Path(__file__).resolve().parents[3] / "README.md").read_text(encoding="utf-8")
     (block,) = re.findall(r"^```toml\n(.*?)^```", readme, re.S | re.M)
     return block
 

@@ -196,5 +196,10 @@ def test_sim_prints_its_port_and_stops_on_ctrl_c(capsys) -> None:
         assert code_ == 0 and out.startswith(f"tared {port}")
     finally:
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=10)
+        try:
+            _, err = proc.communicate(timeout=10)
+        finally:  # a simulator that ignores Ctrl-C fails the test, and does not outlive it
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
     assert proc.returncode == 0, err

@@ -208,6 +208,22 @@ def test_sine_writes_on_its_grid() -> None:
     assert np.all(np.abs(report.offsets_ns) <= EDGE_TOLERANCE_NS)
 
 
+def test_an_hour_of_pumping_keeps_a_bounded_history(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The report counts every write and sample but keeps only the last ones (the soak's memory)."""
+    import drivers.regulator.pump as pump_module
+
+    monkeypatch.setattr(pump_module, "HISTORY_WRITES", 10)
+    monkeypatch.setattr(pump_module, "HISTORY_SAMPLES", 20)
+    with RegulatorSim("generic") as sim, regulator(sim.url, "generic") as reg:
+        reg.start()
+        pump = Pump(reg, SineWave(update_rate_hz=50.0), duration_s=0.5)
+        pump.start()
+        report = pump.wait(timeout_s=10.0)
+    assert report.writes == 25 and len(report.offsets_ns) == len(report.deadlines_ns) == 10
+    assert report.deadlines_ns == tuple(sorted(report.deadlines_ns))  # the last ten, in order
+    assert report.measured_samples > 20 and "(last 10)" in report.summary()
+
+
 def test_dominant_frequency_of_a_synthetic_irregular_signal() -> None:
     rng = np.random.default_rng(3)
     t = np.cumsum(rng.uniform(0.015, 0.025, size=500))

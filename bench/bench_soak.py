@@ -452,6 +452,8 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     sent_tot = {"ft": 0, "arm": 0, "regulator": 0}
     got_tot = dict(sent_tot)
     lost_in, lost_out = dict(sent_tot), dict(sent_tot)
+    lost_out_at: dict[str, list[float]] = {k: [] for k in sent_tot}  # soak minutes, for the report
+    t_first = sessions[0].t_open_ns if sessions else 0
     for s in sessions:
         if not s.path.exists() or s.utc_minus_mono_ns == 0:
             continue
@@ -485,7 +487,10 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
                 if i in got:
                     continue
                 t = times[min(len(times) - 1, bisect.bisect_left(u_list, i))]
-                (lost_in if _in_windows(t, windows) else lost_out)["ft"] += 1
+                inside = _in_windows(t, windows)
+                (lost_in if inside else lost_out)["ft"] += 1
+                if not inside:
+                    lost_out_at["ft"].append((t - off - t_first) / 60e9)
         for name, sim_times, topic in (("arm", ledger["arm_replies"], "/arm/state"),
                                        ("regulator", ledger["regulator_reads"], "/regulator/pressure")):  # fmt: skip
             got_t = data[topic][0]
@@ -496,7 +501,10 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
             sent_tot[name] += len(sent)
             got_tot[name] += len(got_t)
             for t in lost:
-                (lost_in if _in_windows(t, windows) else lost_out)[name] += 1
+                inside = _in_windows(t, windows)
+                (lost_in if inside else lost_out)[name] += 1
+                if not inside:
+                    lost_out_at[name].append((t - off - t_first) / 60e9)
         cmds = data["/arm/command"][0]
         _print(f"\n  {s.path.name}: {s.status} {s.trip}; /arm/command {len(cmds)} messages")
     _print("\n== messages: sent by the simulator vs in the file ==")
@@ -506,6 +514,9 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     _print(
         f"  SRI ledger: {ledger['ft_damaged']} frames damaged on purpose, {ledger['ft_unsent']} unsent (stalls)"
     )
+    for name, at in lost_out_at.items():
+        if at:
+            _print(f"  {name} lost outside the fault windows at (min): " + ", ".join(f"{t:.2f}" for t in at[:20]))
     _print("\n== faults ==")
     _print(f"  {'t_min':>6}  {'fault':<22}{'lasts_s':>8}{'outage_s':>10}{'recovery_s':>12}")
     t0 = sessions[0].t_open_ns if sessions else 0

@@ -136,6 +136,8 @@ class ForceResult:
     :param u, v, norm: ndarray, shape (T,) each.
     :param reliable_fraction: ndarray, shape (T,): share of mask pixels with reliable flow.
     :param q_pred, g: modal series of methods B and C (for force textures), else None.
+    :param roi_mean: ndarray, shape (T, 2), px: the mean displacement (u, v) of the ROI's pixels, the
+        naive baseline that force estimates are scored beside (no modes, no solve).
     """
 
     t_ns: np.ndarray
@@ -149,6 +151,7 @@ class ForceResult:
     source: str = ""
     q_pred: np.ndarray | None = None
     g: np.ndarray | None = None
+    roi_mean: np.ndarray | None = None
 
     def write_csv(self, path: str | Path) -> Path:
         """A plain CSV (header first: t_ns,t_s,u,v,norm,reliable_fraction) and a JSON sidecar beside it.
@@ -274,4 +277,11 @@ def estimate_forces(
         source=clip.source,
         q_pred=cf.q_pred,
         g=cf.g,
+        roi_mean=_roi_mean(x_roi),
     )
+
+
+def _roi_mean(x_roi: np.ndarray) -> np.ndarray:
+    """(T, 2) mean u and v of the ROI rows (the first half of the rows are u, the second v)."""
+    p = x_roi.shape[1] // 2
+    return np.stack([x_roi[:, :p].mean(axis=1), x_roi[:, p:].mean(axis=1)], axis=1).astype(np.float64)

@@ -16,6 +16,11 @@ averaging those clips into "u" hid what the estimator does where u exists. The r
 keep the paper's convention (every clip) beside them, and a "left out" table names each clip left
 out of u or v and its std ratio.
 
+**Beside a naive baseline.** Every clip is also scored for the mean flow in its ROI (no modes, no
+solve; pump-compensated the same way), in the same run: the "baseline" table gives both CCs per
+component and column and how many clips the estimate wins, so that no figure of the estimator is
+read without what plain optical flow would have scored.
+
 Std is the population standard deviation across clips (ddof = 0). ``tables.json`` holds only
 numbers derived from the data (no timings, no paths that change between runs), so two evaluations
 of the same dataset give identical files; timings go to ``run.json``.
@@ -39,6 +44,7 @@ __all__ = [
     "COMPONENTS",
     "METRICS",
     "PAPER_CC",
+    "baseline_table",
     "environment_table",
     "has_signal",
     "left_out",
@@ -179,8 +185,8 @@ def render_markdown(table: dict[str, Any], title: str) -> str:
 
 def _clip_rows(scores: Sequence[Any]) -> str:
     lines = ["| Clip | Env | Experiment | Condition | Contact mm | Frames | CC norm | lag s | CC u (lag s) | u/norm std | "
-             "CC v (lag s) | v/norm std | CS norm | RMSE norm | MAE norm | CC norm, no pump comp. |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "CC v (lag s) | v/norm std | CS norm | RMSE norm | MAE norm | CC norm, no pump comp. | baseline CC norm / u / v |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for s in scores:
         m = s.metrics
         sig = getattr(s, "signal", None) or {}
@@ -190,8 +196,14 @@ def _clip_rows(scores: Sequence[Any]) -> str:
                      f"{m['norm']['ncc']:.3f} | {m['norm']['lag_s']:+.2f} | {m['u']['ncc']:.3f} ({m['u']['lag_s']:+.2f}) | "
                      f"{ratio['u']} | {m['v']['ncc']:.3f} ({m['v']['lag_s']:+.2f}) | {ratio['v']} | "
                      f"{m['norm']['cosine']:.3f} | {m['norm']['rmse']:.3f} | {m['norm']['mae']:.3f} | "
-                     f"{'–' if s.metrics_raw is None else format(s.metrics_raw['norm']['ncc'], '.3f')} |")  # fmt: skip
+                     f"{'–' if s.metrics_raw is None else format(s.metrics_raw['norm']['ncc'], '.3f')} | "
+                     f"{_naive(s)} |")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def _naive(score: Any) -> str:
+    b = getattr(score, "baseline", None)
+    return "–" if not b else " / ".join(f"{b[c]['ncc']:.3f}" for c in ("norm", "u", "v"))
 
 
 def paper_comparison(overall: dict[str, Any]) -> str:
@@ -206,6 +218,44 @@ def paper_comparison(overall: dict[str, Any]) -> str:
             cells.append(
                 f"{_fmt(s['mean'])} ± {_fmt(s['std'])} | " + (f"{p[0]:.3f} ± {p[1]:.3f}" if p else "–")
             )
+        lines.append(f"| {clab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def baseline_table(scores: Sequence[Any], fraction: float = SIGNAL_FRACTION) -> dict[str, Any]:
+    """CC of the estimate beside the naive baseline (the mean flow in the ROI), per overall column.
+
+    Component → column → {"estimate", "baseline"}: summaries over the clips both were scored on, and
+    "wins": how many of those clips the estimate's CC is above the baseline's.
+    """
+    cols = overall_table(scores, fraction)["columns"]
+    groups = {c["key"]: [s for s in scores if c["key"] in ("complete", s.environment)] for c in cols}
+    out: dict[str, Any] = {"columns": cols, "cells": {}}
+    for _, comp in COMPONENTS:
+        key = comp.removesuffix("_all")
+        out["cells"][comp] = {}
+        for k, group in groups.items():
+            both = [s for s in group if getattr(s, "baseline", None) and has_signal(s, comp, fraction)]
+            est = [s.metrics[key]["ncc"] for s in both]
+            naive = [s.baseline[key]["ncc"] for s in both]
+            out["cells"][comp][k] = {"estimate": summarise(est), "baseline": summarise(naive),
+                                     "wins": int(sum(e > b for e, b in zip(est, naive, strict=True)))}  # fmt: skip
+    return out
+
+
+def _baseline_md(table: dict[str, Any]) -> str:
+    cols = table["columns"]
+    lines = ["CC of the estimate and of the naive baseline (the mean flow in the ROI, pump-compensated the same "
+             "way, scored in the same run); wins: clips where the estimate's CC is the higher.", "",
+             "| CC (mean ± std) | " + " | ".join(f"{c['label']} estimate | baseline | wins" for c in cols) + " |",
+             "|---|" + "---|---|---|" * len(cols)]  # fmt: skip
+    for clab, comp in COMPONENTS:
+        cells = []
+        for c in cols:
+            cell = table["cells"][comp][c["key"]]
+            e, b = cell["estimate"], cell["baseline"]
+            cells.append(f"{_fmt(e['mean'])} ± {_fmt(e['std'])} | {_fmt(b['mean'])} ± {_fmt(b['std'])} | "
+                         f"{cell['wins']}/{e['n']}")  # fmt: skip
         lines.append(f"| {clab} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -264,6 +314,7 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         "clips": [asdict(s) for s in scores],
         "controls": [asdict(c) for c in ev.controls],
         "left_out": left_out(scores, frac),
+        "baseline": baseline_table(scores, frac),
         "modes": {e: {"k": int(m.n_modes), "freqs_hz": [round(float(f), 6) for f in m.freqs_hz]} for e, m in ev.modes.items()},
         "paper_cc": PAPER_CC,
         "skipped": list(ev.skipped),
@@ -282,7 +333,9 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
           render_markdown(overall, "Validation metrics (paper Table: Complete / Phantom / Ex-Vivo)")]  # fmt: skip
     for e, t in envs.items():
         md += ["", render_markdown(t, f"{ENV_LABELS.get(e, e)}: Static / Pumping × Normal / Shear")]
-    md += ["", "### CC beside the paper", "", paper_comparison(overall), "", "### u and v: clips left out", "",
+    md += ["", "### CC beside the paper", "", paper_comparison(overall), "",
+           "### CC beside the naive baseline (mean flow in the ROI)", "", _baseline_md(doc["baseline"]), "",
+           "### u and v: clips left out", "",
            _left_out_md(scores, frac), "", "### No-contact control", "",
            _controls_md(ev.controls), "", "### Clips", "", _clip_rows(scores)]  # fmt: skip
     if ev.skipped:

@@ -63,8 +63,6 @@ __all__ = ["EvaluateConfig", "ClipScore", "ContactGroup", "ControlScore", "EnvCo
            "score_session", "score_control", "signal_ratios", "texture_frames"]  # fmt: skip
 
 
-
-
 @dataclass(frozen=True, kw_only=True)
 class ClipScore:
     """Scores of one evaluated clip (a session, or one contact point of it).
@@ -74,6 +72,8 @@ class ClipScore:
     :param pred_norm_std: spread of the predicted norm (as scored), estimator units.
     :param signal: "u", "v" → std of the projected sensor component over the projected norm's
         (:func:`signal_ratios`).
+    :param baseline: the same metrics for the naive baseline, the mean flow in the ROI (pump-compensated
+        like the estimate), scored in the same run; None in reports written before it existed.
     """
 
     clip_id: str
@@ -91,6 +91,7 @@ class ClipScore:
     pred_norm_std: float
     series: str = ""
     signal: dict[str, float] = field(default_factory=dict)
+    baseline: dict[str, dict[str, float]] | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -118,43 +119,22 @@ class ControlScore:
     series: str = ""
 
 
-
-
 # --------------------------------------------------------------------------- clips
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 # --------------------------------------------------------------------------- scoring
 
 
 def _estimate(clip: Clip, env: EnvContext, streams: SessionStreams, box: tuple[int, int, int, int],
-              cfg: EvaluateConfig) -> np.ndarray:  # fmt: skip
-    """Estimated contact force (T, 2) (u right, v up) in ``box``."""
+              cfg: EvaluateConfig) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Estimated contact force (T, 2) (u right, v up) in ``box``, and the ROI's mean flow (T, 2) px."""
     assert env.modes is not None
     flow_clip, tool = prepare(clip, env, streams, cfg)
     solve = SolveConfig(method=cfg.method, residual=cfg.residual)  # type: ignore[arg-type]
     est = EstimateConfig(solve=solve, flow=cfg.flow)
     res = estimate_forces(flow_clip, env.modes, Roi(box=box), config=est, tool_mask=tool)
-    return np.stack([res.u, res.v], axis=1)
+    assert res.roi_mean is not None
+    return np.stack([res.u, res.v], axis=1), res.roi_mean
 
 
 def _compensate(pred: np.ndarray, clip: Clip, spec: dict[str, Any], streams: SessionStreams,
@@ -239,9 +219,11 @@ def score_session(spec: dict[str, Any], env: EnvContext, root: Path, cfg: Evalua
     for j, (point, start, end) in enumerate(found):
         seg = segment(clip, start, end)
         box = roi_box(env, point, cfg)
-        raw = _estimate(seg, env, streams, box, cfg)
+        raw, naive_raw = _estimate(seg, env, streams, box, cfg)
         comp = _compensate(raw, seg, spec, streams, cfg)
         pred = raw if comp is None else comp
+        naive_comp = None if comp is None else _compensate(naive_raw, seg, spec, streams, cfg)
+        naive = naive_raw if naive_comp is None else naive_comp
         sensor = _sensor(seg, env, streams, point)
         if textures is not None and env.name not in textures:
             textures[env.name] = texture_frames(seg, env, streams, cfg)
@@ -256,6 +238,7 @@ def score_session(spec: dict[str, Any], env: EnvContext, root: Path, cfg: Evalua
             metrics_raw=None if comp is None else _metrics(raw, sensor, seg.fps, cfg),
             pred_norm_std=float(np.std(np.hypot(pred[:, 0], pred[:, 1]))),
             series=f"{series_dir.name}/{series.name}", signal=signal_ratios(sensor),
+            baseline=_metrics(naive, sensor, seg.fps, cfg),
         ))  # fmt: skip
     return out
 
@@ -270,7 +253,7 @@ def score_control(
         clip = clip.select_time(0.0, max(0.5, float(lead) - cfg.settle_s - 0.1))  # before the final vent
     streams = read_streams(root / spec["file"])
     box = roi_box(env, (0.0, 0.0), cfg)
-    raw = _estimate(clip, env, streams, box, cfg)
+    raw, _ = _estimate(clip, env, streams, box, cfg)
     first = (
         np.arange(clip.n_frames) < clip.n_frames // 2
     )  # learn the pumping on the first half, score the second

@@ -66,6 +66,16 @@ def test_estimated_u_has_the_sign_of_the_projected_force(sessions, modes, side, 
     assert np.sign(r.u[late]) == np.sign(s.force_uv[peak, 0])
 
 
+def test_the_naive_baseline_is_the_rois_mean_flow_and_follows_the_lateral_push(sessions, modes) -> None:
+    """ForceResult.roi_mean (what the evaluation scores beside the estimate) is the ROI's mean displacement."""
+    s = sessions[("right", "lateral")]
+    r = estimate_forces(s.interaction, modes, Roi(box=s.roi_box(8)))
+    assert r.roi_mean is not None and r.roi_mean.shape == (s.interaction.n_frames, 2)
+    m = compare(r.roi_mean[:, 0], s.force_uv[:, 0], fps=s.interaction.fps)
+    assert m.ncc >= 0.9  # the lateral push drags the ROI along +u
+    assert np.all(r.roi_mean[0] == 0.0)  # frame 0 is the rest reference: no displacement
+
+
 def _pumped_roi_system(p: int, seed: int) -> RoiSystem:
     """An ROI basis like the phantom's at (15, 0): the coherent column moves every pixel along u:v = 1:1
     (the slab bulging or sinking) with a large ROI singular value; the complement (1, −1) is carried

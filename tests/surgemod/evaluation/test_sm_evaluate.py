@@ -199,6 +199,19 @@ def test_phantom_pokes_correlate_with_the_ft_sensor(evaluation) -> None:
     assert control.std_ratio is not None and control.std_ratio < 0.05  # no contact: the estimate stays flat
 
 
+def test_the_naive_baseline_is_scored_beside_the_estimate(evaluation) -> None:
+    """Every clip carries the ROI-mean-flow baseline's metrics; the report's baseline table counts them."""
+    doc = json.loads((evaluation.out_dir / "tables.json").read_text())
+    for s in evaluation.scores:
+        assert s.baseline is not None and set(s.baseline) == {"norm", "u", "v"}
+        assert -1.0 <= s.baseline["norm"]["ncc"] <= 1.0
+    cell = doc["baseline"]["cells"]["norm"]["complete"]
+    assert cell["estimate"]["n"] == cell["baseline"]["n"] == len(evaluation.scores)
+    assert cell["baseline"]["mean"] == pytest.approx(np.mean([s.baseline["norm"]["ncc"] for s in evaluation.scores]), abs=1e-6)
+    assert 0 <= cell["wins"] <= len(evaluation.scores)
+    assert "CC beside the naive baseline" in (evaluation.out_dir / "tables.md").read_text()
+
+
 @pytest.mark.slow
 def test_report_files_and_figures(evaluation) -> None:
     out = evaluation.out_dir

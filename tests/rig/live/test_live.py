@@ -25,7 +25,7 @@ from rig.live.server import LATCHED_TOPICS
 
 pytestmark = [pytest.mark.subprocess]
 
-SECONDS = "3"
+SECONDS = "6"  # long enough that a client started after the URL is printed sees most of it, on a busy machine too
 RECORD = ["record", "--sim", "--seconds", SECONDS, "--quiet"]
 
 
@@ -132,7 +132,7 @@ def test_foxglove_client_sees_the_files_topics_schemas_bytes_and_rates(watched):
     assert all(m["format"] == "jpeg" and (m["w"], m["h"]) == (320, 240) for m in frames)  # 640×480 downscaled
 
 
-#: device streams of the 3 s simulated session and their rates (PokeSessionConfig defaults)
+#: device streams of the simulated session (SECONDS long) and their rates (PokeSessionConfig defaults)
 DEVICE_STREAMS = {"/ft/wrench": 300, "/camera/color": 30, "/arm/state": 100, "/regulator/pressure": 50}
 
 

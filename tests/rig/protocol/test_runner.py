@@ -310,10 +310,11 @@ host = "{host}"
 port = {port}
 [devices.regulator]
 type = "sim"
-[limits]  # real time on a shared machine: be lenient about thread scheduling
-stale_ft_s = 0.5
-stale_arm_s = 0.5
-watchdog_s = 0.5
+[limits]  # real time on a shared machine: allow 2 s of scheduler silence (trips are tested elsewhere)
+stale_ft_s = 2.0
+stale_arm_s = 2.0
+watchdog_s = 2.0
+stale_pressure_s = 2.0
 [sim]
 phantom = {{ cellcount = [4, 4, 1] }}
 """,
@@ -326,7 +327,7 @@ phantom = {{ cellcount = [4, 4, 1] }}
         with runner:
             holder["world"] = runner.world
             result = runner.run()
-    assert result.status == "completed" and result.backend == "mixed"
+    assert result.status == "completed" and result.backend == "mixed", result.trip
     s = read_session(result.path)
     assert [w[0] for w in s.phase_windows()] == expected_phases(protocol)
     lock = next(w for w in s.phase_windows() if w[0] == "lock")

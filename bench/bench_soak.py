@@ -18,7 +18,7 @@ sessions that tripped or failed and the operator-style recovery after each, and 
 the messages it sent against the messages the file holds, with those lost outside the faults'
 windows (fault start to recovery + 0.5 s) counted on their own.
 
-    nice -n 10 python bench/bench_soak.py --minutes 60 --out /tmp/soak
+    nice -n 10 python bench/bench_soak.py --minutes 60 --out soak_out
 """
 
 from __future__ import annotations

@@ -57,12 +57,12 @@ class PumpReport:
     skipped: int
     measured_samples: int
     measured_peak_hz: float | None
-    total_writes: int = -1
+    total_writes: int
 
     @property
     def writes(self) -> int:
         """Scheduled writes since the start (the offsets cover the last :data:`HISTORY_WRITES`)."""
-        return self.total_writes if self.total_writes >= 0 else len(self.offsets_ns)
+        return self.total_writes
 
     def offset_ms(self, q: float) -> float:
         """The ``q``-th percentile (0..100) of the absolute write-time offsets, ms."""

@@ -346,15 +346,23 @@ class SessionRunner:
         self.motion.retract_after_abort(self._trial)
 
     def run(self) -> SessionResult:
-        """Execute the protocol; returns once the session is over (the devices stay open until close())."""
+        """Execute the protocol; returns once the session is over (the devices stay open until close()).
+
+        A bare ``KeyboardInterrupt`` (no handler asked for the abort) retracts, vents and finishes the file
+        like an abort, then is raised again; :attr:`result` holds the aborted session.
+        """
         if not self._opened:
             self.open()
         wall0 = time.perf_counter()
         status, error = "completed", None
+        # A Ctrl-C that no signal handler turned into an abort request (a script, a dataset): stop safely
+        # and finish the file, then pass it on, so the caller stops too instead of going to its next session.
+        interrupted = False
         try:
             try:
                 self._execute()
-            except (_Aborted, KeyboardInterrupt):
+            except (_Aborted, KeyboardInterrupt) as exc:
+                interrupted = isinstance(exc, KeyboardInterrupt) and self._abort_reason is None
                 self._abort_reason = self._abort_reason or "keyboard interrupt"
                 status = "aborted"
                 self._abort_retract()
@@ -371,6 +379,8 @@ class SessionRunner:
         result = self._finish(status, time.perf_counter() - wall0)
         if error is not None:
             raise error
+        if interrupted:
+            raise KeyboardInterrupt
         return result
 
     def _emergency(self, detail: str) -> None:

@@ -228,6 +228,22 @@ def test_abort_mid_push_retracts_vents_and_closes(tmp_path):
     check_aborted_file(result.path)
 
 
+def test_a_bare_ctrl_c_aborts_safely_then_reaches_the_caller(tmp_path):
+    """With no signal handler (a script, a dataset) the session stops like an abort and the caller stops too."""
+    protocol = load_protocol("breathing_noise", overrides=["motion.push_speed_mm_s=1"]).quick()
+
+    def progress(p):
+        if p.phase == "push" and p.fz_n > 2.0:
+            raise KeyboardInterrupt  # what Python's default SIGINT handler raises
+
+    runner = SessionRunner(protocol, load_bench_config(), tmp_path, camera=False, progress=progress,
+                           phantom_overrides={"cellcount": (4, 4, 1)})  # fmt: skip
+    with pytest.raises(KeyboardInterrupt), runner:
+        runner.run()
+    assert runner.result is not None and runner.result.status == "aborted"
+    check_aborted_file(runner.result.path)
+
+
 def check_aborted_file(path):
     s = read_session(path)  # readable with the stock reader
     assert s.metadata["session_result"]["status"] == "aborted"

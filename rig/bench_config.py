@@ -107,7 +107,7 @@ SIM_OPTIONS: dict[str, dict[str, type]] = {
     "ft": {"rate_hz": float, "noise_n": float},
     "arm": {"rate_hz": float, "servo": bool},
     "regulator": {"rate_hz": float},
-    "camera": {"fps": float},
+    "camera": {"fps": float, "realism": str, "realism_seed": int},
 }
 
 
@@ -228,7 +228,11 @@ def build_devices(bench: BenchConfig, world: Any, *, seed: int = 0, camera: bool
             devices[role] = FaultableRegulator(world, name=role, rate_hz=o.get("rate_hz", 50.0),
                                                max_pressure_bar=bench.limits.max_pressure_bar)  # fmt: skip
         else:
-            devices[role] = SimCamera(world, name=role, fps=o.get("fps", 30.0))
+            from sim.camera_realism import camera_realism
+
+            devices[role] = SimCamera(world, name=role, fps=o.get("fps", 30.0),
+                                      realism=camera_realism(o.get("realism", "clean")),
+                                      seed=int(o.get("realism_seed", seed)))  # fmt: skip
     return devices
 
 
@@ -382,6 +386,15 @@ def _parse_device(source: str, role: str, raw: Mapping[str, Any]) -> DeviceSpec 
         for key in options:
             if allowed_keys[key] is bool:
                 t.boolean(key)
+                continue
+            if key == "realism":
+                from sim.camera_realism import REALISM_PRESETS
+
+                t.string(key, choices=list(REALISM_PRESETS))
+                continue
+            if key == "realism_seed":
+                if not isinstance(options[key], int) or isinstance(options[key], bool) or options[key] < 0:
+                    raise t.error(key, "an integer >= 0", options[key])
                 continue
             value = t.number(key)
             if not value > 0:

@@ -27,6 +27,7 @@ from drivers.base import (
 from drivers.elfin.kinematics import UnreachableError
 from drivers.elfin.reach import READY_DEG, SIM_MOUNT, ArmMount
 from drivers.limits import MotionLimits
+from sim.camera_realism import CameraDegrader, CameraRealism
 from sim.timing import TimingModel, TimingStamper
 from sim.world import SimWorld
 
@@ -71,7 +72,7 @@ class SimCamera(_Twin, Camera):
     """
 
     def __init__(self, world: SimWorld, *, name: str = "camera", fps: float = 30.0,
-                 timing: TimingModel | None = None):
+                 timing: TimingModel | None = None, realism: CameraRealism | None = None, seed: int = 0):
         super().__init__(name)
         self.world = world
         self._set_timing(timing)
@@ -79,22 +80,37 @@ class SimCamera(_Twin, Camera):
         cfg = world.phantom.config
         self.width, self.height = cfg.width, cfg.height
         self.intrinsics = world.phantom.camera_matrix()
+        self.realism = realism or CameraRealism()
+        self._degrader = CameraDegrader(self.realism, self.intrinsics, (cfg.height, cfg.width), seed=seed)
+        self.dist_coeffs = self._degrader.dist_coeffs()
+        self._exposure_start: np.ndarray | None = None
         self._seq = 0
 
     def start(self) -> None:
         super().start()
         self.world.add_task(self.name, self.fps, self._capture)
+        if self.realism.exposure_s > 0:  # render the start of each exposure too: the frame averages both
+            self.world.add_task(f"{self.name}.exposure", self.fps, self._open_shutter,
+                                offset_s=-min(self.realism.exposure_s, 0.9 / self.fps))  # fmt: skip
 
     def stop(self) -> None:
         if self.status is DeviceStatus.RUNNING:
             self.world.remove_task(self.name)
+            self.world.remove_task(f"{self.name}.exposure")
         super().stop()
+
+    def _open_shutter(self, _t_ns: int) -> None:
+        self._exposure_start = self.world.phantom.render()
 
     def _capture(self, t_ns: int) -> None:
         stamps = self._stamps(t_ns, self._seq)
         if stamps is not None:
-            image = self.world.phantom.render()
+            now = self.world.phantom.render()
+            renders = [now] if self._exposure_start is None else [self._exposure_start, now]
+            image = self._degrader.degrade(renders, self.world.time_s)
             meta = {"K": self.intrinsics, "sim_time_s": self.world.time_s}
+            if np.any(self.dist_coeffs):
+                meta["D"] = [float(d) for d in self.dist_coeffs]
             self._emit(ImageSample(t_device_ns=stamps[0], t_host_ns=stamps[1], seq=self._seq, image=image,
                                    meta=meta))
         self._seq += 1

@@ -49,7 +49,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     if args.natural_s is not None:
         kw["natural_s"] = args.natural_s
     sweeps = tuple(parse_sweep(s) for s in args.sweep or ())
-    cfg = DatasetConfig(size=args.size, seed=args.seed, sweeps=sweeps, **kw)
+    cfg = DatasetConfig(size=args.size, seed=args.seed, sweeps=sweeps, realism=args.realism, **kw)
     plan = dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s, environments=cfg.environments)
     if args.only:
         plan = [s for s in plan if any(fnmatch.fnmatch(s.name, g) for g in args.only)]
@@ -107,6 +107,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--natural-s", type=float, metavar="S", help="length of each natural-motion baseline, s (default 7)"
     )
+    p.add_argument("--realism", choices=["clean", "realistic"], default="realistic",
+                   help="the simulated camera: realistic (shot/read noise, gain flicker, vignetting, blur, lens "
+                        "distortion, JPEG, a swaying mount) or clean (the renders as they are); default realistic")  # fmt: skip
     p.add_argument("--sweep", action="append", metavar="KEY=V1,V2",
                    help="record the plan once per value of a phantom parameter (repeat: the product)")  # fmt: skip
     p.add_argument(

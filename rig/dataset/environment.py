@@ -18,17 +18,30 @@ from rig.execution.storage import Storage
 __all__ = ["environment_files", "make_calibration_bundle", "organ_polygon_px", "tool_geometry"]
 
 
-def organ_polygon_px(phantom: Any, *, inset_mm: float = 2.0) -> np.ndarray:
-    """The slab's top face (inset by ``inset_mm`` from its edges) projected into the image, (4, 2) px."""
+def organ_polygon_px(phantom: Any, *, inset_mm: float = 2.0, dist_coeffs: np.ndarray | None = None) -> np.ndarray:
+    """The slab's top face (inset by ``inset_mm`` from its edges) projected into the image, (N, 2) px.
+
+    With lens ``dist_coeffs`` the edges are sampled along their length, since straight edges bow.
+    """
+    import cv2
+
     from sim.phantom import SLAB_TOP_M
 
     h = 0.040 - inset_mm / 1000.0
     corners = np.array([[-h, -h, SLAB_TOP_M], [h, -h, SLAB_TOP_M], [h, h, SLAB_TOP_M], [-h, h, SLAB_TOP_M]])
-    return phantom.project_world(corners)
+    if dist_coeffs is None or not np.any(dist_coeffs):
+        return phantom.project_world(corners)
+    s = np.linspace(0, 1, 16, endpoint=False)[:, None]
+    edges = np.concatenate([a + s * (b - a) for a, b in zip(corners, np.roll(corners, -1, axis=0), strict=True)])
+    rot, pos = phantom.camera_pose_world()
+    cam = (edges - pos) @ rot  # camera coordinates
+    px, _ = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), phantom.camera_matrix(), np.asarray(dist_coeffs))
+    return px.reshape(-1, 2)
 
 
-def make_calibration_bundle(phantom: Any, *, created_utc: str | None = None) -> Any:
-    """A calibration bundle from the phantom's known camera: K, no distortion, T_base_cam, projection config.
+def make_calibration_bundle(phantom: Any, *, created_utc: str | None = None,
+                            dist_coeffs: np.ndarray | None = None) -> Any:  # fmt: skip
+    """A calibration bundle from the phantom's known camera: K, its lens distortion, T_base_cam, projection config.
 
     The projection reports the force the tool applies to the tissue (``negate``: the sim sensor reads
     the load on the tool), with the sensor axes equal to the tool axes (the sim's sensor frame).
@@ -45,9 +58,10 @@ def make_calibration_bundle(phantom: Any, *, created_utc: str | None = None) -> 
     rot, pos = phantom.camera_pose_world()
     t_base_cam = np.eye(4)
     t_base_cam[:3, :3], t_base_cam[:3, 3] = rot, pos
+    dist = np.zeros(0) if dist_coeffs is None or not np.any(dist_coeffs) else np.asarray(dist_coeffs, float)
     intr = IntrinsicsResult(
-        image_size=(cfg.width, cfg.height), camera_matrix=phantom.camera_matrix(), dist_coeffs=np.zeros(0),
-        distortion=DistortionModel.NONE, rms_px=0.0, view_names=(), view_rms_px=(), rejected=(), board=BoardSpec(),
+        image_size=(cfg.width, cfg.height), camera_matrix=phantom.camera_matrix(), dist_coeffs=dist,
+        distortion=DistortionModel.STANDARD if dist.size else DistortionModel.NONE, rms_px=0.0, view_names=(), view_rms_px=(), rejected=(), board=BoardSpec(),
     )  # fmt: skip
     ext = HandEyeResult(
         T_base_cam=t_base_cam, T_tool_board=np.eye(4), method=HandEyeMethod.SHAH, refined=False, n_poses=0,
@@ -64,16 +78,22 @@ def make_calibration_bundle(phantom: Any, *, created_utc: str | None = None) -> 
 
 
 def environment_files(storage: Storage, env: Environment, phantom: dict[str, Any], *, folder: str,
-                      created_utc: str) -> dict[str, Any]:  # fmt: skip
-    """Write the calibration bundle and organ mask of ``env`` under ``folder``; its manifest entry."""
+                      created_utc: str, realism: str = "clean") -> dict[str, Any]:  # fmt: skip
+    """Write the calibration bundle and organ mask of ``env`` under ``folder``; its manifest entry.
+
+    ``realism`` is the camera's preset: its lens distortion goes into the bundle and bends the mask.
+    """
     import cv2
 
+    from sim.camera_realism import camera_realism
     from sim.phantom import Phantom, PhantomConfig
 
+    lens = camera_realism(realism)
+    dist = np.array([lens.k1, lens.k2, 0.0, 0.0, 0.0])
     ph = Phantom(PhantomConfig(**phantom), render=False)
     try:
-        bundle = make_calibration_bundle(ph, created_utc=created_utc)
-        poly = organ_polygon_px(ph)
+        bundle = make_calibration_bundle(ph, created_utc=created_utc, dist_coeffs=dist)
+        poly = organ_polygon_px(ph, dist_coeffs=dist)
     finally:
         ph.close()
     calibration, mask_file = f"{folder}/calibration.json", f"{folder}/organ_mask.png"
@@ -93,6 +113,7 @@ def environment_files(storage: Storage, env: Environment, phantom: dict[str, Any
         "organ_mask": mask_file,
         "organ_polygon_px": np.round(poly, 3).tolist(),
         "organ_mask_source": "slab top face (z = 25 mm, inset 2 mm) projected through the known camera",
+        "camera_realism": {"preset": realism, **lens.to_mapping()},
     }
     if env.base is not None:
         entry |= {"base_environment": env.base, "sweep": dict(env.sweep)}

@@ -72,10 +72,11 @@ class DatasetResult:
         return all(s["status"] == "completed" for s in self.sessions)
 
 
-def _request(spec: SessionSpec, env: Environment, phantom: dict[str, Any]) -> dict[str, Any]:
+def _request(spec: SessionSpec, env: Environment, phantom: dict[str, Any], realism: str) -> dict[str, Any]:
     """What a session file is a function of (its hash decides whether ``resume`` may keep the file)."""
     return {"spec": {**asdict(spec), "overrides": list(spec.overrides)}, "phantom": phantom,
-            "depth_scale": env.depth_scale, "epoch_utc_ns": SIM_EPOCH_UTC_NS, "format": DATASET_VERSION}  # fmt: skip
+            "depth_scale": env.depth_scale, "epoch_utc_ns": SIM_EPOCH_UTC_NS, "format": DATASET_VERSION,
+            "camera_realism": realism}  # fmt: skip
 
 
 def generate_dataset(
@@ -113,7 +114,8 @@ def generate_dataset(
     h, w = cfg.image_hw
     phantoms = {name: {**env.phantom, "width": w, "height": h} for name, env in envs.items()}
     folder = {name: "" if flat else name for name in envs}
-    requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment])) for s in plan}
+    requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment], cfg.realism))
+                for s in plan}  # fmt: skip
     kept = _complete_sessions(storage, plan, requests) if resume else {}
     for spec in plan:
         rel = f"{folder[spec.environment]}/{spec.name}.mcap".lstrip("/")
@@ -129,7 +131,7 @@ def generate_dataset(
     env_entries = {}
     for name, env in envs.items():
         env_entries[name] = environment_files(
-            storage, env, phantoms[name], folder=name, created_utc=SIM_EPOCH_UTC
+            storage, env, phantoms[name], folder=name, created_utc=SIM_EPOCH_UTC, realism=cfg.realism
         )
         env_entries[name]["modes_session"] = next(
             (s.name for s in plan if s.environment == name and s.role == "modes"), None
@@ -154,7 +156,7 @@ def generate_dataset(
 
     tasks = [Task(key=s.name, fn=record_session, args=(SessionJob(
         spec=s, out=storage.url, folder=folder[s.environment], calibration=env_entries[s.environment]["calibration"],
-        phantom=phantoms[s.environment], dataset_seed=cfg.seed, epoch_utc_ns=SIM_EPOCH_UTC_NS,
+        phantom=phantoms[s.environment], dataset_seed=cfg.seed, epoch_utc_ns=SIM_EPOCH_UTC_NS, realism=cfg.realism,
         spec_sha256=requests[s.name]),)) for s in todo]  # fmt: skip
     try:
         with open_engine(exe, log=say) as engine:
@@ -217,6 +219,7 @@ def _manifest_doc(cfg: DatasetConfig, envs: dict[str, Any], sessions: list[dict[
         "seed": cfg.seed,
         "image_hw": list(cfg.image_hw),
         "natural_s": cfg.natural_s,
+        "camera_realism": cfg.realism,
         "sweeps": [{"key": s.key, "values": list(s.texts)} for s in cfg.sweeps],
         "backend": "sim",
         "generator": "rig dataset --sim (rig/dataset/generate.py)",

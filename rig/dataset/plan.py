@@ -95,6 +95,8 @@ class DatasetConfig:
     :param environments: which of :data:`ENVIRONMENTS` to record.
     :param sweeps: phantom parameters to sweep (:class:`rig.dataset.sweep.Sweep`): the plan is
         recorded once per combination of their values.
+    :param realism: the simulated camera's preset (:data:`sim.camera_realism.REALISM_PRESETS`):
+        "realistic" (noise, sway, lens, JPEG; the default) or "clean" (the renders as they are).
     """
 
     size: str = "small"
@@ -103,8 +105,13 @@ class DatasetConfig:
     natural_s: float = 7.0
     environments: tuple[str, ...] = ("phantom", "exvivo")
     sweeps: tuple[Any, ...] = ()
+    realism: str = "realistic"
 
     def __post_init__(self) -> None:
+        from sim.camera_realism import REALISM_PRESETS
+
+        if self.realism not in REALISM_PRESETS:
+            raise UserError(f"dataset realism: expected one of {', '.join(REALISM_PRESETS)}, got {self.realism!r}")
         if self.size not in SIZES:
             raise UserError(f"dataset size: expected one of {list(SIZES)}, got {self.size!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):

@@ -8,6 +8,7 @@ import pytest
 from drivers.elfin.driver import ElfinConfig
 from rig.bench_config import DRIVER_TYPES, BenchConfigError, build_devices, load_bench_config
 from rig.errors import UserError
+from sim.camera_realism import camera_realism
 
 
 def test_default_bench_is_all_sim():
@@ -132,6 +133,10 @@ surface_z_mm = 25.0
     (("surface_z_mm = 25.0", "arm_base_pose = [0, 0, 0]"), "geometry.arm_base_pose", "[x, y, z, rx, ry, rz]"),
     (("surface_z_mm = 25.0", "reach_margins = { wrist_deg = -1 }"), "geometry.reach_margins.wrist_deg", ">= 0"),
     (('[devices.arm]\ntype = "sim"', '[devices.arm]\ntype = "sim"\nservo = 1'), "devices.arm.servo", "true or false"),
+    (("[limits]", '[devices.camera]\ntype = "sim"\nrealism = "cinematic"\n[limits]'), "devices.camera.realism",
+     "one of"),
+    (("[limits]", '[devices.camera]\ntype = "sim"\nrealism_seed = -2\n[limits]'), "devices.camera.realism_seed",
+     "an integer >= 0"),
 ])  # fmt: skip
 def test_bad_bench_config_is_one_line_naming_file_key_and_expectation(tmp_path, change, key, expected):
     path = tmp_path / "mybench.toml"
@@ -143,6 +148,27 @@ def test_bad_bench_config_is_one_line_naming_file_key_and_expectation(tmp_path, 
     message = str(exc.value)
     assert message.startswith(f"mybench.toml: {key}: expected"), message
     assert expected in message and "\n" not in message
+
+
+def test_the_sim_camera_takes_its_realism_preset_and_seed_from_the_bench(tmp_path):
+    from sim.world import SimWorld
+
+    path = tmp_path / "bench.toml"
+    path.write_text(BASE + '[devices.camera]\ntype = "sim"\nrealism = "realistic"\nrealism_seed = 9\n', encoding="utf-8")
+    bench = load_bench_config(path)
+    world = SimWorld(bench.phantom_config({"cellcount": (4, 4, 1), "width": 96, "height": 64}))
+    try:
+        cam = build_devices(bench, world, seed=1)["camera"]
+        assert cam.realism == camera_realism("realistic") and cam.dist_coeffs[0] == cam.realism.k1 != 0
+        frames = []
+        cam.subscribe(frames.append)
+        cam.connect(), cam.start()
+        world.run_for(0.2)
+        cam.stop()
+        assert frames and frames[-1].meta["D"] == [float(d) for d in cam.dist_coeffs]
+        assert build_devices(load_bench_config(None), world)["camera"].realism.is_clean  # the default bench
+    finally:
+        world.close()
 
 
 def test_calibration_bundle_path_is_resolved_next_to_the_config(tmp_path):

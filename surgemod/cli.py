@@ -26,6 +26,7 @@ from pathlib import Path
 
 from rig.execution.errors import ExecutionError
 from surgemod.errors import ConfigError, EstimatorError
+from surgemod.robust import add_robust_arguments, robust_from_args
 
 __all__ = ["Subcommand", "register", "SUBCOMMANDS", "EXTRA_SUBCOMMAND_MODULES", "build_parser", "main"]
 
@@ -127,6 +128,7 @@ def _add_input_arguments(p: argparse.ArgumentParser, *, default_segment: str) ->
     )
     g.add_argument("--tool-mask-video", type=Path, help="mask video of the tool (bright = tool), same frames")
     g.add_argument("--tool-colour", help="tool colour range R,G,B:R,G,B (inclusive), e.g. 0,90,0:90,255,90")
+    add_robust_arguments(p, tool=True)
     p.add_argument("--backend", choices=["numpy", "torch", "auto"], default="numpy", help="array backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -151,6 +153,7 @@ def _filter_config(a: argparse.Namespace):
 
 def _tool_mask(a: argparse.Namespace):
     from surgemod.flow import ColourToolMask, VideoToolMask
+    from surgemod.robust import InstrumentMask
 
     if a.tool_mask_video is not None:
         return VideoToolMask(a.tool_mask_video)
@@ -161,7 +164,7 @@ def _tool_mask(a: argparse.Namespace):
         except (ValueError, AssertionError):
             raise ConfigError("--tool-colour", a.tool_colour, "R,G,B:R,G,B with integers 0..255") from None
         return ColourToolMask(lo_rgb=lo, hi_rgb=hi)  # type: ignore[arg-type]
-    return None
+    return None if a.no_tool_detect else InstrumentMask()
 
 
 def _load_input(a: argparse.Namespace, *, auto_phase: str | None = None):
@@ -222,6 +225,7 @@ def _modes_run(a: argparse.Namespace) -> int:
         modes=ModeConfig(k=a.k, selection=a.select, window=a.window),
         flow=_flow_config(a),
         filtering=_filter_config(a),
+        robust=robust_from_args(a),
         streaming=not a.full_fft,
         backend=a.backend,
     )
@@ -274,6 +278,7 @@ def _estimate_config(a: argparse.Namespace):
         solve=SolveConfig(method=a.method, xi=a.xi, **kw),
         flow=_flow_config(a),
         filtering=_filter_config(a),
+        robust=robust_from_args(a),
         backend=a.backend,
     )
 

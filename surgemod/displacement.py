@@ -7,7 +7,7 @@ produced lazily so that neither the flow nor x is ever held for the whole clip.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -16,6 +16,7 @@ from surgemod.clip import Clip
 from surgemod.filtering import FilterConfig, contrast_weight, masked_vector, normalized_convolution
 from surgemod.flow import FlowConfig, ToolMask, iter_flow
 from surgemod.masks import check_mask
+from surgemod.robust import RobustConfig, Stabiliser, global_shift, specular_mask
 
 __all__ = ["DisplacementFrame", "iter_displacements"]
 
@@ -27,12 +28,14 @@ class DisplacementFrame:
     :param x: ndarray, shape (2N,), float32, px: u of the mask pixels then v (v up).
     :param reliable_fraction: share of mask pixels that passed the reliability tests.
     :param frame: ndarray, shape (H, W, 3), uint8 RGB: the frame itself (for overlays).
+    :param shift_px: the global (dx right, dy down) translation removed from the flow, px (zero when off).
     """
 
     index: int
     x: np.ndarray
     reliable_fraction: float
     frame: np.ndarray
+    shift_px: tuple[float, float] = (0.0, 0.0)
 
 
 def iter_displacements(
@@ -43,24 +46,65 @@ def iter_displacements(
     filtering: FilterConfig | None = None,
     tool_mask: ToolMask | None = None,
     progress: bool = False,
+    robust: RobustConfig | None = None,
+    reference: np.ndarray | None = None,
 ) -> Iterator[DisplacementFrame]:
-    """Yield x_t for every frame of the clip (frame 0 is the rest reference, x_0 = 0 up to filtering)."""
+    """Yield x_t for every frame of the clip (frame 0 is the rest reference, x_0 = 0 up to filtering).
+
+    With ``robust`` (default :class:`RobustConfig`: on) specular highlights are unreliable and the
+    median translation of the ``reference`` region ((H, W) bool, default the organ mask) is removed.
+    """
     assert clip.frame_hw is not None
     mask = check_mask(mask, clip.frame_hw, what="organ mask")
     filtering = filtering or FilterConfig()
+    robust = robust or RobustConfig()
+    region = mask if reference is None else check_mask(reference, clip.frame_hw, what="reference region")
     flat = np.flatnonzero(mask.ravel())
     weight: np.ndarray | None = None
+    ref_spec: np.ndarray | None = None
+    moved: list[tuple[float, float]] = []  # per frame: the camera shift the stabiliser undid
+    if robust.global_motion:
+        clip = _stabilised(clip, Stabiliser(region, min_px=robust.min_reference_px), tool_mask, robust, moved)
     for ff in iter_flow(clip, config=flow, tool_mask=tool_mask, progress=progress):
         if weight is None:  # the flow lives on the reference grid: weight by the reference contrast
             gray = cv2.cvtColor(ff.frame, cv2.COLOR_RGB2GRAY)
             weight = contrast_weight(gray, sigma_px=filtering.sigma_px, weighting=filtering.weighting)
-        certainty = weight * ff.reliable
-        uv = normalized_convolution(
-            ff.uv(), certainty, sigma_px=filtering.sigma_px, eps_rel=filtering.eps_rel
-        )
+            ref_spec = specular_mask(ff.frame, robust) if robust.specular else None
+        reliable = ff.reliable
+        if ref_spec is not None:  # a highlight hides the tissue where it is in either frame
+            reliable = reliable & ~ref_spec & ~specular_mask(ff.frame, robust)
+        flow_px, shift = ff.flow, (0.0, 0.0)
+        if robust.global_motion and ff.index > 0:  # what the stabiliser left: the flow's median on the region
+            s = global_shift(ff.flow, region & reliable, min_px=robust.min_reference_px)
+            if s is not None:
+                flow_px = ff.flow - s
+            shift = (moved[ff.index][0] + (0.0 if s is None else float(s[0])),
+                     moved[ff.index][1] + (0.0 if s is None else float(s[1])))  # fmt: skip
+        certainty = weight * reliable
+        uv = np.stack([flow_px[..., 0], -flow_px[..., 1]])  # u right, v up
+        uv = normalized_convolution(uv, certainty, sigma_px=filtering.sigma_px, eps_rel=filtering.eps_rel)
         yield DisplacementFrame(
             index=ff.index,
             x=masked_vector(uv, flat),
-            reliable_fraction=float(ff.reliable.ravel()[flat].mean()),
+            reliable_fraction=float(reliable.ravel()[flat].mean()),
             frame=ff.frame,
+            shift_px=shift,
         )
+
+
+def _stabilised(clip: Clip, stabiliser: Stabiliser, tool_mask: ToolMask | None, robust: RobustConfig,
+                moved: list[tuple[float, float]]) -> Clip:  # fmt: skip
+    """``clip`` with every frame moved back onto the first by ``stabiliser`` (shifts appended to ``moved``)."""
+    source = clip
+
+    def frames(_start: int, _stop: int):
+        for i, frame in enumerate(source.iter_frames()):
+            exclude = None if tool_mask is None else np.asarray(tool_mask(i, frame), bool)
+            if robust.specular:
+                spec = specular_mask(frame, robust)
+                exclude = spec if exclude is None else exclude | spec
+            back, shift = stabiliser(frame, exclude)
+            moved.append(shift)
+            yield back
+
+    return replace(clip, frames=frames, source_start=0)

@@ -58,6 +58,9 @@ class FlowConfig:
         (Gaussian-smoothed, σ 1.5 px) exceeds this many gray levels: catches occluders that DIS
         fills with a smooth, forward–backward-consistent flow. None turns the test off.
     :param tool_dilate_px: grow the tool mask by this many pixels before masking.
+    :param paint_tool: replace the (grown) tool pixels of each frame, and those of the reference frame,
+        by the reference frame's before the flow, so the moving silhouette cannot drag the flow of the
+        tissue around it (the pixels stay unreliable).
     :param raft_weights: local RAFT (torchvision raft_large) state-dict file; required for "raft".
     :param raft_iters: RAFT refinement iterations.
     :param device: torch device for RAFT ("cpu", "cuda").
@@ -70,6 +73,7 @@ class FlowConfig:
     fb_beta_px2: float = 0.5
     photo_threshold_gray: float | None = 20.0
     tool_dilate_px: int = 3
+    paint_tool: bool = True
     raft_weights: Path | None = None
     raft_iters: int = 12
     device: str = "cpu"
@@ -240,6 +244,14 @@ def photometric_reliability(
     return res < threshold_gray
 
 
+def _grow(mask: np.ndarray, px: int) -> np.ndarray:
+    """``mask`` dilated by a disc of radius ``px``."""
+    if px <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
+    return cv2.dilate(mask.astype(np.uint8), k) > 0
+
+
 def _tool_on_ref_grid(tool: np.ndarray, fwd: np.ndarray, dilate_px: int) -> np.ndarray:
     """Tool pixels of frame t pulled back to the reference grid through the flow (p -> p + f(p))."""
     t = tool.astype(np.uint8)
@@ -277,12 +289,27 @@ def iter_flow(
     fwd_prev: np.ndarray | None = None
     bwd_prev: np.ndarray | None = None
     ref_tool: np.ndarray | None = None  # tissue hidden by the tool in the reference frame: never reliable
+    ref_frame: np.ndarray | None = None
+    ref_painted: np.ndarray | None = None  # the reference frame's tool pixels, grown
     frames = tqdm(clip.iter_frames(), total=clip.n_frames, desc="flow", unit="frame", disable=not progress)
     for i, frame in enumerate(frames):
         if frame.shape[:2] != hw:
             raise InputFileError(
                 clip.source, f"frame {i} is {frame.shape[1]}x{frame.shape[0]}, expected {hw[1]}x{hw[0]}"
             )
+        tool: np.ndarray | None = None
+        if tool_mask is not None:
+            tool = np.asarray(tool_mask(i, frame), bool)
+            if tool.shape != hw:
+                raise MaskSizeError(f"tool mask of frame {i}", tool.shape, hw)  # type: ignore[arg-type]
+        recorded = frame
+        if tool is not None and config.paint_tool:
+            grown = _grow(tool, config.tool_dilate_px)
+            if ref_frame is None:
+                ref_frame, ref_painted = frame, grown
+            paint = grown | ref_painted  # type: ignore[operator]
+            frame = frame.copy()
+            frame[paint] = ref_frame[paint]
         g = _gray(frame)
         img = g if gray else frame
         if ref_img is None:
@@ -305,15 +332,12 @@ def iter_flow(
                     ref_gray, g, fwd, threshold_gray=config.photo_threshold_gray
                 )
         fwd_prev = fwd
-        if tool_mask is not None:
-            tool = np.asarray(tool_mask(i, frame), bool)
-            if tool.shape != hw:
-                raise MaskSizeError(f"tool mask of frame {i}", tool.shape, hw)  # type: ignore[arg-type]
+        if tool is not None:
             covered = _tool_on_ref_grid(tool, fwd, config.tool_dilate_px)
             if ref_tool is None:
                 ref_tool = covered
             reliable = reliable & ~covered & ~ref_tool
-        yield FlowFrame(index=i, flow=fwd, reliable=reliable, frame=frame)
+        yield FlowFrame(index=i, flow=fwd, reliable=reliable, frame=recorded)
 
 
 def check_raft_available(config: FlowConfig) -> None:

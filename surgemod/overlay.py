@@ -77,9 +77,8 @@ def render_texture_video(
     store = np.zeros((clip.n_frames, *small_hw, 2), np.float32)
     system = roi_system(modes, roi.pixels_in(modes.mask), area_px=roi.area_px) if roi is not None else None
     x_roi = np.zeros((clip.n_frames, len(system.rows)), np.float32) if system is not None else None
-    for d in iter_displacements(
-        clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask, progress=progress
-    ):
+    for d in iter_displacements(clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
+                                progress=progress, robust=config.robust):  # fmt: skip
         i = d.index
         tex = solver.frame(
             d.x,

@@ -27,6 +27,7 @@ from surgemod.filtering import FilterConfig
 from surgemod.flow import FlowConfig, ToolMask, check_raft_available
 from surgemod.masks import Roi, check_mask
 from surgemod.modes import ModeBasis, ModeConfig, StreamingModes, check_clip_length, modes_from_displacements
+from surgemod.robust import RobustConfig, reference_region
 from surgemod.solve import SolveConfig, roi_system, solve_contact_force
 
 __all__ = [
@@ -45,11 +46,14 @@ class ModesPipelineConfig:
 
     :param streaming: running K-bin DFT (memory O(N·K), default) instead of the full FFT (O(N·T)).
     :param backend: "numpy", "torch" or "auto" (torch on a CUDA GPU when present).
+    :param robust: camera motion and highlights removed from the flow (on by default; the estimate
+        step should use the same).
     """
 
     modes: ModeConfig = field(default_factory=ModeConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
     filtering: FilterConfig = field(default_factory=FilterConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     streaming: bool = True
     backend: str = "numpy"
 
@@ -60,11 +64,12 @@ class ModesPipelineConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class EstimateConfig:
-    """Estimate step settings (flow and filtering should match the mode step's)."""
+    """Estimate step settings (flow, filtering and robust should match the mode step's)."""
 
     solve: SolveConfig = field(default_factory=SolveConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
     filtering: FilterConfig = field(default_factory=FilterConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     backend: str = "numpy"
 
     def __post_init__(self) -> None:
@@ -96,9 +101,8 @@ def compute_modes(
     _check_flow(config.flow)
     be = get_backend(config.backend)
     n_dof = 2 * int(mask.sum())
-    stream = iter_displacements(
-        clip, mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask, progress=progress
-    )
+    stream = iter_displacements(clip, mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
+                                progress=progress, robust=config.robust)  # fmt: skip
     if config.streaming:
         acc = StreamingModes(
             n_frames=clip.n_frames, n_dof=n_dof, fps=clip.fps, config=config.modes, backend=be
@@ -136,8 +140,11 @@ class ForceResult:
     :param u, v, norm: ndarray, shape (T,) each.
     :param reliable_fraction: ndarray, shape (T,): share of mask pixels with reliable flow.
     :param q_pred, g: modal series of methods B and C (for force textures), else None.
-    :param roi_mean: ndarray, shape (T, 2), px: the mean displacement (u, v) of the ROI's pixels, the
-        naive baseline that force estimates are scored beside (no modes, no solve).
+    :param roi_mean: ndarray, shape (T, 2), px: the mean displacement (u, v) of the ROI's pixels in the
+        flow as computed (camera motion left in), the naive baseline that force estimates are scored
+        beside (no robustness, no modes, no solve).
+    :param shift_px: ndarray, shape (T, 2), px: the global (dx right, dy down) translation removed from
+        each frame's flow (zeros with ``robust.global_motion`` off).
     """
 
     t_ns: np.ndarray
@@ -152,6 +159,7 @@ class ForceResult:
     q_pred: np.ndarray | None = None
     g: np.ndarray | None = None
     roi_mean: np.ndarray | None = None
+    shift_px: np.ndarray | None = None
 
     def write_csv(self, path: str | Path) -> Path:
         """A plain CSV (header first: t_ns,t_s,u,v,norm,reliable_fraction) and a JSON sidecar beside it.
@@ -243,6 +251,7 @@ def estimate_forces(
     x_roi = np.empty((clip.n_frames, len(system.rows)), np.float32)
     q = np.empty((clip.n_frames, modes.n_modes)) if need_q else None
     rel = np.empty(clip.n_frames)
+    shift = np.zeros((clip.n_frames, 2))
     phi = np.ascontiguousarray(modes.phi, np.float32) if need_q else None
     buf: list[np.ndarray] = []  # C: project frames in batches (one matrix product per 64 frames)
 
@@ -251,12 +260,13 @@ def estimate_forces(
             q[end - len(buf) : end] = np.stack(buf) @ phi  # Φ orthonormal: least-squares modal coordinates
             buf.clear()
 
-    stream = iter_displacements(
-        clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask, progress=progress
-    )
+    reference = reference_region(modes.mask, roi_px, min_px=config.robust.min_reference_px)
+    stream = iter_displacements(clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
+                                progress=progress, robust=config.robust, reference=reference)  # fmt: skip
     for d in stream:
         x_roi[d.index] = d.x[system.rows]
         rel[d.index] = d.reliable_fraction
+        shift[d.index] = d.shift_px
         if need_q:
             buf.append(d.x)
             if len(buf) == 64:
@@ -277,7 +287,8 @@ def estimate_forces(
         source=clip.source,
         q_pred=cf.q_pred,
         g=cf.g,
-        roi_mean=_roi_mean(x_roi),
+        roi_mean=_roi_mean(x_roi) + shift * [1.0, -1.0],  # the shift back in (v up): the flow as computed
+        shift_px=shift,
     )
 
 

@@ -29,7 +29,6 @@ _WHERE = {
     "ControlScore": "surgemod.evaluation.scoring",
     "EnvContext": "surgemod.evaluation.scoring",
     "groups": "surgemod.evaluation.scoring",
-    "paint_out_tool": "surgemod.evaluation.scoring",
     "pump_template": "surgemod.evaluation.scoring",
     "score_session": "surgemod.evaluation.scoring",
     "score_control": "surgemod.evaluation.scoring",

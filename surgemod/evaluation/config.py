@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -14,6 +14,7 @@ from surgemod.evaluation.groundtruth import (
 )
 from surgemod.flow import FlowConfig
 from surgemod.modes import ModeBasis
+from surgemod.robust import RobustConfig
 from surgemod.solve import DEFAULT_RESIDUAL, SolveConfig
 
 __all__ = ["EnvContext", "EvaluateConfig"]
@@ -33,6 +34,8 @@ class EvaluateConfig:
         directions the natural clip's modes leave out get ρ·s₀² of compliance; 0 is the paper's inverse).
     :param signal_fraction: u or v is scored on a clip only when its projected sensor std is at
         least this fraction of the projected norm's (the report's "all clips" rows keep every clip).
+    :param robust: camera motion and highlights removed from the flow (:class:`surgemod.robust.RobustConfig`,
+        on by default; ``RobustConfig.off()`` is the ablation).
     :param plots: write the figures; ``only``: evaluate only sessions whose name matches this glob.
     """
 
@@ -47,10 +50,12 @@ class EvaluateConfig:
     residual: float = DEFAULT_RESIDUAL
     signal_fraction: float = 0.1
     flow: FlowConfig = field(default_factory=FlowConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     plots: bool = True
     only: str | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "flow", replace(self.flow, paint_tool=self.paint_tool))  # the estimator paints
         SolveConfig(method=self.method, residual=self.residual)  # type: ignore[arg-type]  # validates both
         if not 0 < self.max_lag_s <= 10:
             raise ConfigError("evaluate.max_lag_s", self.max_lag_s, "a window in (0, 10] s")

@@ -59,6 +59,7 @@ from surgemod.evaluation.segments import prepare, session_clip
 from surgemod.masks import load_mask
 from surgemod.modes import ModeBasis, ModeConfig
 from surgemod.pipeline import ModesPipelineConfig, compute_modes
+from surgemod.robust import add_robust_arguments, robust_from_args
 from surgemod.solve import DEFAULT_RESIDUAL
 
 __all__ = ["EvaluateConfig", "ClipScore", "ControlScore", "Evaluation", "evaluate_dataset", "load_manifest"]
@@ -125,7 +126,7 @@ def environment_modes(env: EnvContext, spec: dict[str, Any], root: Path, cfg: Ev
         if n >= 2 * cfg.k:
             clip = clip.slice(0, n)
     flow_clip, tool = prepare(clip, env, read_streams(root / spec["file"]), cfg)
-    pipe = ModesPipelineConfig(modes=ModeConfig(k=cfg.k), flow=cfg.flow)
+    pipe = ModesPipelineConfig(modes=ModeConfig(k=cfg.k), flow=cfg.flow, robust=cfg.robust)
     return compute_modes(flow_clip, env.mask, config=pipe, tool_mask=tool)
 
 
@@ -298,6 +299,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
     p.add_argument("--quiet", action="store_true", help="no per-session lines")
+    add_robust_arguments(p)
     add_execution_arguments(p)
 
 
@@ -315,7 +317,7 @@ def _run(a: argparse.Namespace) -> int:
     cfg = EvaluateConfig(k=a.k, method=a.method, max_lag_s=a.max_lag_s, roi_size_mm=a.roi_size_mm,
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
                          paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only, residual=a.residual,
-                         signal_fraction=a.signal_fraction)  # fmt: skip
+                         signal_fraction=a.signal_fraction, robust=robust_from_args(a))  # fmt: skip
     report = Storage.at(a.out if a.out is not None else f"{data.url.rstrip('/')}/report")
     try:
         evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),

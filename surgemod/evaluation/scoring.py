@@ -47,7 +47,6 @@ from surgemod.evaluation.segments import (
     ContactGroup,
     _pump,
     groups,
-    paint_out_tool,
     phase_names,
     prepare,
     pump_template,
@@ -59,7 +58,7 @@ from surgemod.masks import Roi
 from surgemod.pipeline import EstimateConfig, estimate_forces
 from surgemod.solve import SolveConfig
 
-__all__ = ["EvaluateConfig", "ClipScore", "ContactGroup", "ControlScore", "EnvContext", "groups", "paint_out_tool", "pump_template",
+__all__ = ["EvaluateConfig", "ClipScore", "ContactGroup", "ControlScore", "EnvContext", "groups", "pump_template",
            "score_session", "score_control", "signal_ratios", "texture_frames"]  # fmt: skip
 
 
@@ -131,7 +130,7 @@ def _estimate(clip: Clip, env: EnvContext, streams: SessionStreams, box: tuple[i
     assert env.modes is not None
     flow_clip, tool = prepare(clip, env, streams, cfg)
     solve = SolveConfig(method=cfg.method, residual=cfg.residual)  # type: ignore[arg-type]
-    est = EstimateConfig(solve=solve, flow=cfg.flow)
+    est = EstimateConfig(solve=solve, flow=cfg.flow, robust=cfg.robust)
     res = estimate_forces(flow_clip, env.modes, Roi(box=box), config=est, tool_mask=tool)
     assert res.roi_mean is not None
     return np.stack([res.u, res.v], axis=1), res.roi_mean
@@ -297,7 +296,8 @@ def texture_frames(seg: Clip, env: EnvContext, streams: SessionStreams,
     method = cfg.method if cfg.method in ("A", "disp", "vel", "acc") else "A"
     solver = TextureSolver(modes, fps=sub.fps, config=SolveConfig(method=method, residual=cfg.residual))  # type: ignore[arg-type]
     texs = []
-    for d in iter_displacements(flow_clip, modes.mask, flow=cfg.flow, tool_mask=tool):
+    # the whole organ is the camera-motion reference here: the contact moves a minority of its pixels
+    for d in iter_displacements(flow_clip, modes.mask, flow=cfg.flow, tool_mask=tool, robust=cfg.robust):
         tex = solver.frame(d.x)  # every frame, in order (vel/acc remember the last two)
         if d.index in picks:
             texs.append(np.moveaxis(unmask(tex, modes.flat_idx, modes.mask.shape), 0, -1))

@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import cv2
 import numpy as np
 
 from surgemod.clip import Clip, load_session
@@ -21,7 +20,6 @@ from surgemod.flow import ArrayToolMask
 __all__ = [
     "ContactGroup",
     "groups",
-    "paint_out_tool",
     "phase_names",
     "prepare",
     "pump_template",
@@ -87,37 +85,16 @@ def segment(clip: Clip, start_ns: int, end_ns: int) -> Clip:
     return clip.slice(int(keep[0]), int(keep[-1]) + 1)
 
 
-def paint_out_tool(clip: Clip, masks: np.ndarray, *, dilate_px: int = 3) -> Clip:
-    """The clip with the tool's pixels (in frame t or in frame 0, grown by dilate_px) taken from frame 0.
-
-    :param masks: ndarray, shape (T, H, W), bool: the tool in each frame of ``clip``.
-    """
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
-    grow = (lambda m: cv2.dilate(m.astype(np.uint8), k) > 0) if dilate_px > 0 else (lambda m: m)
-    ref = clip.first_frame()
-    ref_mask = grow(masks[0])
-
-    def frames(start: int, stop: int):
-        for i, frame in enumerate(clip.iter_frames()):
-            if i >= stop:
-                return
-            if i >= start:
-                m = grow(masks[i]) | ref_mask
-                out = frame.copy()
-                out[m] = ref[m]
-                yield out
-
-    return Clip(frames=frames, t_ns=clip.t_ns, fps=clip.fps, frame_hw=clip.frame_hw, source=clip.source,
-                events=clip.events)  # fmt: skip
-
-
 def prepare(
     clip: Clip, env: EnvContext, streams: SessionStreams, cfg: EvaluateConfig
 ) -> tuple[Clip, ArrayToolMask]:
-    """(clip to run the flow on, tool mask) for ``clip``: the tool projected, optionally painted out."""
+    """(clip to run the flow on, tool mask) for ``clip``: the tool projected from the arm pose.
+
+    The estimator paints the tool out itself (``FlowConfig.paint_tool``, :attr:`EvaluateConfig.flow`),
+    after it has undone the camera's motion: painting before would leave a still patch in a moving frame.
+    """
     masks = tool_masks(streams, clip.t_ns, env.camera, env.tool, hw=env.mask.shape)
-    painted = paint_out_tool(clip, masks, dilate_px=cfg.flow.tool_dilate_px) if cfg.paint_tool else clip
-    return painted, ArrayToolMask(masks=masks)
+    return clip, ArrayToolMask(masks=masks)
 
 
 def roi_box(

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -25,7 +26,8 @@ from surgemod.evaluation.report import (
     summarise,
 )
 from surgemod.evaluation.scoring import signal_ratios
-from surgemod.evaluation.segments import groups, paint_out_tool, pump_template, roi_box
+from surgemod.evaluation.segments import groups, pump_template, roi_box
+from surgemod.flow import ArrayToolMask, FlowConfig, iter_flow
 
 
 def _score(env: str, variant: str, force: str, ncc: float) -> SimpleNamespace:
@@ -169,10 +171,16 @@ def test_tool_mask_roi_and_painting() -> None:
         y > tip[1] and abs(x + (w - 1) / 2 - tip[0]) <= 1
     )  # towards the camera (−y world = down in this image)
     assert w == pytest.approx(150 * 0.008 / 0.175, abs=1.5) and not m[0, y : y + h, x : x + w].any()
-    frames = np.random.default_rng(0).integers(0, 255, (2, *hw, 3), dtype=np.uint8)
-    painted = np.stack(list(paint_out_tool(Clip.from_array(frames, fps=30.0), m, dilate_px=0).iter_frames()))
-    np.testing.assert_array_equal(painted[1][m[1]], frames[0][m[1]])  # the tool shows the reference frame
-    np.testing.assert_array_equal(painted[1][~m[1]], frames[1][~m[1]])
+    # the estimator paints the tool with the reference frame's pixels: still tissue then shows no flow at all
+    rng = np.random.default_rng(0)
+    tissue = cv2.GaussianBlur(rng.integers(0, 255, (*hw, 3), dtype=np.uint8), (0, 0), 1.5)
+    frames = np.stack([tissue, tissue])
+    frames[1][m[1]] = rng.integers(0, 255, (int(m[1].sum()), 3), dtype=np.uint8)  # the tool came in
+    clip, tool = Clip.from_array(frames, fps=30.0), ArrayToolMask(masks=m)
+    painted = list(iter_flow(clip, config=FlowConfig(paint_tool=True, tool_dilate_px=0), tool_mask=tool))[1]
+    dragged = list(iter_flow(clip, config=FlowConfig(paint_tool=False, tool_dilate_px=0), tool_mask=tool))[1]
+    assert np.abs(painted.flow).max() == 0.0 and np.abs(dragged.flow[~m[1]]).max() > 0.1
+    np.testing.assert_array_equal(painted.frame, frames[1])  # the frame handed on is the recorded one
 
 
 # --------------------------------------------------------------------------- a simulated dataset end to end

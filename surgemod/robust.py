@@ -1,0 +1,201 @@
+"""What real footage adds to the tissue's own motion, removed before the modes and the solve (on by default).
+
+A camera on a tripod or a held endoscope drifts and vibrates by a pixel or less, and the tissue's
+platform shifts as a body under load: a rigid image translation that the estimator would otherwise
+read as force (with it, CC on the norm fell from 0.90 to 0.27 on our own sessions). Wet tissue
+shows saturated, colourless highlights that move with the light, not with the tissue, so the flow
+under them is wrong. This module:
+
+- estimates the global translation of every frame from the flow of a **reference region** (the
+  organ away from the contact; the whole organ for the natural-motion clip) with a median, which
+  ignores the minority of pixels that the contact or the tool move, and removes it from the flow;
+- marks **specular highlights** (bright, low-chroma pixels and their neighbourhood) unreliable, in
+  the reference frame and in each frame, so their flow carries no weight in the solve;
+- finds **instruments** on plain video with no pose (:class:`InstrumentMask`): grey, unsaturated
+  metal that enters the picture from its border, as a shaft does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from surgemod.errors import ConfigError
+
+__all__ = ["RobustConfig", "InstrumentMask", "add_robust_arguments", "global_shift", "robust_from_args",
+           "specular_mask", "reference_region"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustConfig:
+    """Robustness to real footage; every piece on by default (``RobustConfig.off()`` for an ablation).
+
+    :param global_motion: remove the per-frame rigid translation of the reference region.
+    :param specular: mark specular highlights (and ``specular_dilate_px`` around them) unreliable.
+    :param specular_level: grey level (0–255) a highlight's darkest channel reaches at least.
+    :param specular_chroma: largest channel spread (max − min) of a highlight pixel, grey levels.
+    :param min_reference_px: fewest reliable reference pixels a frame's shift is estimated from;
+        with fewer the frame keeps its flow as is.
+    """
+
+    global_motion: bool = True
+    specular: bool = True
+    specular_level: int = 235
+    specular_chroma: int = 40
+    specular_dilate_px: int = 3
+    min_reference_px: int = 50
+
+    def __post_init__(self) -> None:
+        if not 0 < self.specular_level <= 255:
+            raise ConfigError("robust.specular_level", self.specular_level, "a grey level in 1..255")
+        if not 0 <= self.specular_chroma <= 255:
+            raise ConfigError("robust.specular_chroma", self.specular_chroma, "0..255 grey levels")
+        if self.specular_dilate_px < 0 or self.min_reference_px < 1:
+            raise ConfigError("robust.specular_dilate_px/min_reference_px",
+                              (self.specular_dilate_px, self.min_reference_px), ">= 0 and >= 1")  # fmt: skip
+
+    @classmethod
+    def off(cls) -> RobustConfig:
+        """Every robustness piece off: the estimator on the flow as it is."""
+        return cls(global_motion=False, specular=False)
+
+    def describe(self) -> str:
+        on = [n for n, v in (("global motion removed", self.global_motion), ("specular masked", self.specular)) if v]
+        return ", ".join(on) or "off"
+
+
+def specular_mask(frame: np.ndarray, config: RobustConfig | None = None) -> np.ndarray:
+    """(H, W) bool: specular highlights of an RGB ``frame`` (bright in every channel, nearly colourless), grown.
+
+    >>> f = np.full((20, 20, 3), (180, 60, 50), np.uint8); f[8:11, 8:11] = 255
+    >>> m = specular_mask(f); bool(m[9, 9]), bool(m[0, 0]), int(m.sum())
+    (True, False, 81)
+    """
+    cfg = config or RobustConfig()
+    lo = frame.min(axis=2)
+    hi = frame.max(axis=2)
+    spot = ((lo >= cfg.specular_level) & (hi.astype(np.int16) - lo <= cfg.specular_chroma)).astype(np.uint8)
+    if cfg.specular_dilate_px > 0 and spot.any():
+        d = cfg.specular_dilate_px
+        spot = cv2.dilate(spot, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * d + 1, 2 * d + 1)))
+    return spot.astype(bool)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InstrumentMask:
+    """Tool pixels from appearance alone (a :class:`surgemod.flow.ToolMask`): low-saturation, not-dark regions
+    that touch the image border (shafts come in from outside the picture), at least ``min_area_px``.
+
+    Tissue is saturated (red, pink); background black; highlights are masked separately. A grey
+    instrument on grey tissue is beyond appearance: pass a tool-mask video or the arm pose instead.
+
+    >>> f = np.full((40, 40, 3), (170, 60, 60), np.uint8); f[:25, 18:23] = 120  # a grey shaft from the top
+    >>> m = InstrumentMask(dilate_px=0)(0, f); bool(m[10, 20]), bool(m[30, 20]), int(m.sum())
+    (True, False, 125)
+    """
+
+    max_saturation: float = 0.25
+    min_value: float = 0.2
+    min_area_px: int = 40
+    dilate_px: int = 2
+
+    def __call__(self, index: int, frame: np.ndarray) -> np.ndarray:
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+        grey = ((hsv[..., 1] <= self.max_saturation * 255) & (hsv[..., 2] >= self.min_value * 255)).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(grey, connectivity=8)
+        h, w = grey.shape
+        keep = np.zeros(n, bool)
+        for i in range(1, n):
+            x, y, bw, bh, area = stats[i]
+            touches = x == 0 or y == 0 or x + bw == w or y + bh == h
+            keep[i] = touches and area >= self.min_area_px
+        tool = keep[labels].astype(np.uint8)
+        if self.dilate_px > 0 and tool.any():
+            d = self.dilate_px
+            tool = cv2.dilate(tool, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1)))
+        return tool.astype(bool)
+
+
+class Stabiliser:
+    """Registers each frame to the clip's first on a reference region (sub-pixel translation, ECC) and undoes it.
+
+    The flow is then computed between frames that no longer differ by the camera's motion, so the
+    flow's own sub-pixel bias (a few % of a shift, texture-dependent) does not leave a residual of
+    the sway in the ROI. ECC (enhanced correlation coefficient) ignores gain changes of the frame.
+    """
+
+    def __init__(self, region: np.ndarray, *, min_px: int = 50):
+        self.region = region.astype(np.uint8)
+        self.min_px = min_px
+        self._ref: np.ndarray | None = None
+        self._warp = np.eye(2, 3, dtype=np.float32)
+
+    def __call__(self, frame: np.ndarray, exclude: np.ndarray | None = None) -> tuple[np.ndarray, tuple[float, float]]:
+        """(frame moved back onto the first frame, the (dx right, dy down) px it had moved); the first frame as is."""
+        gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        if self._ref is None:
+            self._ref = gray
+            return frame, (0.0, 0.0)
+        mask = self.region if exclude is None else (self.region.astype(bool) & ~exclude).astype(np.uint8)
+        if int(mask.sum()) < self.min_px:
+            return frame, (0.0, 0.0)
+        warp = self._warp.copy()
+        try:
+            _, warp = cv2.findTransformECC(self._ref, gray, warp, cv2.MOTION_TRANSLATION,
+                                           (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-5), mask, 5)  # fmt: skip
+        except cv2.error:  # no convergence (a blank or saturated frame): keep the last shift
+            warp = self._warp.copy()
+        self._warp = warp
+        h, w = gray.shape
+        back = cv2.warpAffine(frame, warp, (w, h), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REFLECT)  # fmt: skip
+        return back, (float(warp[0, 2]), float(warp[1, 2]))
+
+
+def global_shift(flow: np.ndarray, usable: np.ndarray, *, min_px: int = 50) -> np.ndarray | None:
+    """Median (dx, dy) of ``flow`` ((H, W, 2), OpenCV order) over the ``usable`` pixels, or None with too few.
+
+    >>> f = np.zeros((10, 10, 2), np.float32); f[..., 0] = 0.4; f[:2, :2] = 9.0
+    >>> [round(float(v), 3) for v in global_shift(f, np.ones((10, 10), bool))]
+    [0.4, 0.0]
+    """
+    idx = np.flatnonzero(usable.ravel())
+    if idx.size < min_px:
+        return None
+    flat = flow.reshape(-1, 2)[idx]
+    return np.median(flat, axis=0).astype(np.float32)
+
+
+def reference_region(organ_mask: np.ndarray, roi_mask: np.ndarray | None, *, min_px: int = 50) -> np.ndarray:
+    """The organ away from the contact: ``organ_mask`` minus the ROI grown by its own size on every side.
+
+    The whole organ when there is no ROI (the natural-motion clip) or too little organ is left.
+    """
+    if roi_mask is None or not roi_mask.any():
+        return organ_mask
+    ys, xs = np.nonzero(roi_mask)
+    grow = int(max(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1))
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * grow + 1, 2 * grow + 1))
+    near = cv2.dilate(roi_mask.astype(np.uint8), k).astype(bool)
+    away = organ_mask & ~near
+    return away if int(away.sum()) >= min_px else organ_mask
+
+
+def add_robust_arguments(p: Any, *, tool: bool = False) -> None:
+    """The CLI switches of :class:`RobustConfig` (every piece on unless switched off), on an argparse parser."""
+    g = p.add_argument_group("robustness to real footage (on by default)")
+    g.add_argument("--no-global-motion", action="store_true",
+                   help="keep the camera's and platform's rigid motion in the flow (read as force)")  # fmt: skip
+    g.add_argument("--no-specular-mask", action="store_true",
+                   help="trust the flow under specular highlights (bright, colourless pixels)")  # fmt: skip
+    if tool:
+        g.add_argument("--no-tool-detect", action="store_true",
+                       help="without --tool-mask-video or --tool-colour, do not look for grey instruments")  # fmt: skip
+
+
+def robust_from_args(a: Any) -> RobustConfig:
+    """The :class:`RobustConfig` of parsed :func:`add_robust_arguments` switches."""
+    return RobustConfig(global_motion=not a.no_global_motion, specular=not a.no_specular_mask)

@@ -252,8 +252,22 @@ def dataset_plan(size: str = "small", *, seed: int = 0, natural_s: float = 7.0,
     return specs
 
 
-def load_spec_protocol(spec: SessionSpec) -> Any:
-    """The :class:`rig.protocol.spec.Protocol` of a session spec (shipped protocol + its overrides)."""
+#: what a ``realistic`` dataset adds to a pumping protocol: beats that vary in rate (σ 5 %) and size
+#: (σ 10 %), and a 0.25 Hz breathing swell of 0.03 bar, seeded per session (physiological motion is not
+#: exactly periodic; :class:`drivers.regulator.physiological.PhysiologicalWave`)
+REALISTIC_PUMPING: tuple[str, ...] = ("pumping.rate_jitter=0.05", "pumping.amplitude_jitter=0.1",
+                                      "pumping.breathing_bar=0.03")  # fmt: skip
+
+
+def load_spec_protocol(spec: SessionSpec, realism: str = "clean") -> Any:
+    """The :class:`rig.protocol.spec.Protocol` of a session spec (shipped protocol + its overrides).
+
+    With ``realism="realistic"`` a pumping protocol's wave varies from beat to beat and breathes.
+    """
     from rig.protocol.files import load_protocol
 
-    return load_protocol(spec.protocol, overrides=list(spec.overrides))
+    protocol = load_protocol(spec.protocol, overrides=list(spec.overrides))
+    if realism == "realistic" and protocol.pumping.enabled:
+        extra = [*REALISTIC_PUMPING, f"pumping.seed={spec.seed}"]
+        protocol = load_protocol(spec.protocol, overrides=[*spec.overrides, *extra])
+    return protocol

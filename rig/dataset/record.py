@@ -61,7 +61,7 @@ def record_session(job: SessionJob) -> dict[str, Any]:
 
     spec = job.spec
     storage = Storage.at(job.out)
-    protocol = load_spec_protocol(spec)
+    protocol = load_spec_protocol(spec, job.realism)
     if storage.is_local:
         work = storage.local_path(job.folder) / f"{TMP_PREFIX}{uuid.uuid4().hex[:8]}-{spec.name}"
         work.mkdir(parents=True)

@@ -93,7 +93,10 @@ def _plain(obj: Any) -> Any:
 class Pumping:
     """The pressure waveform driving the phantom's chamber (paper: 2 Hz square wave, 0.15 bar).
 
-    ``amplitude_bar`` is peak to peak: the pressure spans [offset, offset + amplitude].
+    ``amplitude_bar`` is peak to peak: the pressure spans [offset, offset + amplitude]. Physiological
+    variability (:class:`drivers.regulator.physiological.PhysiologicalWave`): ``rate_jitter`` and
+    ``amplitude_jitter`` (σ, relative, per beat) and a breathing swell of ``breathing_bar`` at
+    ``breathing_hz``, drawn from ``seed``; all 0 (the default): the exact periodic wave.
     """
 
     enabled: bool = False
@@ -102,6 +105,11 @@ class Pumping:
     amplitude_bar: float = 0.15
     duty: float = 0.5
     offset_bar: float = 0.0
+    rate_jitter: float = 0.0
+    amplitude_jitter: float = 0.0
+    breathing_hz: float = 0.25
+    breathing_bar: float = 0.0
+    seed: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waveform", parse_enum("pumping.", "waveform", WaveformKind, self.waveform))
@@ -109,15 +117,39 @@ class Pumping:
         check_non_negative("pumping.", amplitude_bar=self.amplitude_bar, offset_bar=self.offset_bar)
         if not 0.0 < self.duty < 1.0:
             raise FieldError("pumping.duty", "a fraction in (0, 1)", self.duty)
+        if isinstance(self.seed, bool) or not (isinstance(self.seed, int | float) and float(self.seed).is_integer()
+                                                and self.seed >= 0):  # fmt: skip
+            raise FieldError("pumping.seed", "an integer >= 0", self.seed)
+        object.__setattr__(self, "seed", int(self.seed))
+        check_positive("pumping.", breathing_hz=self.breathing_hz)
+        check_non_negative("pumping.", breathing_bar=self.breathing_bar)
+        for name in ("rate_jitter", "amplitude_jitter"):
+            if not 0.0 <= getattr(self, name) < 0.3:
+                raise FieldError(f"pumping.{name}", "a relative σ in [0, 0.3)", getattr(self, name))
+
+    @property
+    def physiological(self) -> bool:
+        """True when the wave varies from beat to beat or breathes (not exactly periodic)."""
+        return bool(self.rate_jitter or self.amplitude_jitter or self.breathing_bar)
 
     @property
     def max_bar(self) -> float:
         """Highest setpoint the waveform asks for (0 when pumping is off)."""
-        return self.offset_bar + self.amplitude_bar if self.enabled else 0.0
+        return float(self.make_waveform().max_bar) if self.enabled else 0.0
 
     def make_waveform(self) -> Any:
         """The :mod:`drivers.regulator.waveform` object that schedules the setpoints."""
         from drivers.regulator.waveform import SineWave, SquareWave
+
+        if self.physiological:
+            from drivers.regulator.physiological import PhysiologicalWave
+
+            return PhysiologicalWave(
+                freq_hz=self.freq_hz, amplitude_bar=self.amplitude_bar, duty=self.duty, offset_bar=self.offset_bar,
+                shape="sine" if self.waveform is WaveformKind.SINE else "square", rate_jitter=self.rate_jitter,
+                amplitude_jitter=self.amplitude_jitter, breathing_hz=self.breathing_hz,
+                breathing_bar=self.breathing_bar, seed=self.seed,
+            )  # fmt: skip
 
         if self.waveform is WaveformKind.SINE:
             return SineWave(

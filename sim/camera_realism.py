@@ -40,6 +40,8 @@ class CameraRealism:
     :param sway_px: amplitude of the slow mount sway (two sinusoids at 0.1–0.3 Hz), px.
     :param drift_px: stationary σ of the mount's random walk (mean-reverting, τ 4 s), px.
     :param vibration_px: σ of the fast mount vibration (τ 30 ms), px.
+    :param highlights: brightness of the wet tissue's glints under a light beside the lens (an endoscope's),
+        in units of full scale (≥ 1 saturates; :class:`sim.highlights.WetHighlights`); 0: none.
     """
 
     full_well_e: float = 0.0
@@ -54,6 +56,7 @@ class CameraRealism:
     sway_px: float = 0.0
     drift_px: float = 0.0
     vibration_px: float = 0.0
+    highlights: float = 0.0
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
@@ -76,6 +79,7 @@ REALISM_PRESETS: dict[str, CameraRealism] = {
     "realistic": CameraRealism(
         full_well_e=6000.0, read_noise_dn=1.0, gain_flicker=0.015, vignetting=0.25, defocus_px=0.7,
         exposure_s=1 / 60, k1=-0.05, k2=0.01, jpeg_quality=85, sway_px=0.4, drift_px=0.3, vibration_px=0.08,
+        highlights=1.3,
     ),  # fmt: skip
 }
 

@@ -28,6 +28,7 @@ from drivers.elfin.kinematics import UnreachableError
 from drivers.elfin.reach import READY_DEG, SIM_MOUNT, ArmMount
 from drivers.limits import MotionLimits
 from sim.camera_realism import CameraDegrader, CameraRealism
+from sim.highlights import WetHighlights
 from sim.timing import TimingModel, TimingStamper
 from sim.world import SimWorld
 
@@ -83,6 +84,7 @@ class SimCamera(_Twin, Camera):
         self.realism = realism or CameraRealism()
         self._degrader = CameraDegrader(self.realism, self.intrinsics, (cfg.height, cfg.width), seed=seed)
         self.dist_coeffs = self._degrader.dist_coeffs()
+        self._glints = WetHighlights(world.phantom, seed=seed, strength=self.realism.highlights) if self.realism.highlights else None
         self._exposure_start: np.ndarray | None = None
         self._seq = 0
 
@@ -99,13 +101,17 @@ class SimCamera(_Twin, Camera):
             self.world.remove_task(f"{self.name}.exposure")
         super().stop()
 
+    def _render(self) -> np.ndarray:
+        image = self.world.phantom.render()
+        return image if self._glints is None else self._glints(image)
+
     def _open_shutter(self, _t_ns: int) -> None:
-        self._exposure_start = self.world.phantom.render()
+        self._exposure_start = self._render()
 
     def _capture(self, t_ns: int) -> None:
         stamps = self._stamps(t_ns, self._seq)
         if stamps is not None:
-            now = self.world.phantom.render()
+            now = self._render()
             renders = [now] if self._exposure_start is None else [self._exposure_start, now]
             image = self._degrader.degrade(renders, self.world.time_s)
             meta = {"K": self.intrinsics, "sim_time_s": self.world.time_s}

@@ -86,3 +86,29 @@ def test_the_lens_follows_opencvs_distortion_model() -> None:
         expect, _ = cv2.projectPoints(np.array([[*ray, 1.0]]), np.zeros(3), np.zeros(3), K, cam.dist_coeffs())
         assert centroid == pytest.approx(expect.ravel(), abs=0.15)
         assert np.linalg.norm(expect.ravel() - p_u) > 0.5  # the lens really moved it
+
+
+def test_wet_glints_follow_the_surface_and_the_estimators_mask_finds_them() -> None:
+    """Glints where the deformed, uneven top faces the camera; they move when it bulges; specular_mask finds them."""
+    from sim.highlights import WetHighlights
+    from sim.phantom import Phantom, PhantomConfig
+    from surgemod.robust import RobustConfig, specular_mask
+
+    ph = Phantom(PhantomConfig(width=320, height=240, cellcount=(4, 4, 1)))
+    try:
+        glints = WetHighlights(ph, seed=2)
+        clean = ph.render()
+        wet = glints(clean)
+        truth = (wet.min(axis=2) >= 235) & (clean.min(axis=2) < 235)  # what the glints saturated
+        slab = (clean.max(axis=2).astype(int) - clean.min(axis=2) > 25).sum()
+        assert 0.005 < truth.sum() / slab < 0.08  # a few % of the tissue glints
+        found = specular_mask(wet, RobustConfig(specular_dilate_px=0))
+        assert (found & truth).sum() / (found | truth).sum() >= 0.8
+        assert not specular_mask(clean).any()  # the render alone has none
+        ph.set_pressure_pa(20_000.0)  # the slab bulges: the glints slide
+        ph.step(150)
+        moved = glints(ph.render())
+        later = (moved.min(axis=2) >= 235) & ~truth
+        assert later.sum() > 0.1 * truth.sum()
+    finally:
+        ph.close()

@@ -29,6 +29,8 @@ class DisplacementFrame:
     :param reliable_fraction: share of mask pixels that passed the reliability tests.
     :param frame: ndarray, shape (H, W, 3), uint8 RGB: the frame itself (for overlays).
     :param shift_px: the global (dx right, dy down) translation removed from the flow, px (zero when off).
+    :param reliable_px: ndarray, shape (N,), bool: which mask pixels had reliable flow (the others are
+        filled from their neighbours).
     """
 
     index: int
@@ -36,6 +38,7 @@ class DisplacementFrame:
     reliable_fraction: float
     frame: np.ndarray
     shift_px: tuple[float, float] = (0.0, 0.0)
+    reliable_px: np.ndarray | None = None
 
 
 def iter_displacements(
@@ -89,6 +92,7 @@ def iter_displacements(
             reliable_fraction=float(reliable.ravel()[flat].mean()),
             frame=ff.frame,
             shift_px=shift,
+            reliable_px=reliable.ravel()[flat],
         )
 
 

@@ -122,13 +122,30 @@ def compute_modes(
     )
 
 
+#: the strongest kept bin must carry this many times the power of the noise floor (the median bin above
+#: the kept band): below it, what the modes hold is camera noise, not the tissue's motion
+MIN_MOTION_SNR = 10.0
+
+
+def motion_snr(basis: ModeBasis) -> float | None:
+    """Power of the strongest kept bin over the noise floor (median power above the kept band); None if no band."""
+    power = np.asarray(basis.power, np.float64)
+    above = power[int(np.max(basis.bins)) + 1 :]
+    floor = float(np.median(above)) if len(above) >= 3 else 0.0
+    return float(power[np.asarray(basis.bins)].max() / floor) if floor > 0 else None
+
+
 def _with_modes(basis: ModeBasis) -> ModeBasis:
-    """The basis, or a plain error when no frequency bin carried motion to build a mode from."""
+    """The basis, or a plain error when no frequency bin carried motion above the noise to build a mode from."""
+    advice = "the modes would be noise: record a longer clip, or one with pumping or breathing"
     if basis.n_modes == 0:
-        raise NoMotionError(
-            "the natural-motion clip shows no motion in the organ mask that a mode can be built from "
-            "(modes would be noise): record a longer clip, or one with pumping or breathing"
-        )
+        raise NoMotionError(f"the natural-motion clip shows no motion in the organ mask ({advice})")
+    snr = motion_snr(basis)
+    if snr is not None and snr < MIN_MOTION_SNR:
+        top = float(np.max(basis.freqs_hz))
+        raise NoMotionError(f"the natural-motion clip shows no motion above the noise floor in the organ mask: its "
+                            f"strongest kept bin carries {snr:.1f}x the power of the bins above {top:.2f} Hz "
+                            f"(at least {MIN_MOTION_SNR:g}x needed; {advice})")  # fmt: skip
     return basis
 
 
@@ -145,6 +162,8 @@ class ForceResult:
         beside (no robustness, no modes, no solve).
     :param shift_px: ndarray, shape (T, 2), px: the global (dx right, dy down) translation removed from
         each frame's flow (zeros with ``robust.global_motion`` off).
+    :param roi_reliable_fraction: ndarray, shape (T,): share of the ROI's pixels with reliable flow (the
+        tool, highlights and failed flow are not: their displacement is filled in from around them).
     """
 
     t_ns: np.ndarray
@@ -160,6 +179,17 @@ class ForceResult:
     g: np.ndarray | None = None
     roi_mean: np.ndarray | None = None
     shift_px: np.ndarray | None = None
+    roi_reliable_fraction: np.ndarray | None = None
+
+    def warnings(self) -> list[str]:
+        """What a user should know before trusting the force: a ROI the masks mostly hid."""
+        out = []
+        roi = self.roi_reliable_fraction
+        if roi is not None and len(roi) > 1 and float(np.median(roi[1:])) < 0.5:
+            out.append(f"the ROI is mostly masked (median {100 * float(np.median(roi[1:])):.0f} % of its pixels "
+                       "reliable: tool, highlights or failed flow); its force rests on the flow filled in from "
+                       "around it: move the ROI off the instrument")  # fmt: skip
+        return out
 
     def write_csv(self, path: str | Path) -> Path:
         """A plain CSV (header first: t_ns,t_s,u,v,norm,reliable_fraction) and a JSON sidecar beside it.
@@ -252,6 +282,8 @@ def estimate_forces(
     q = np.empty((clip.n_frames, modes.n_modes)) if need_q else None
     rel = np.empty(clip.n_frames)
     shift = np.zeros((clip.n_frames, 2))
+    roi_rel = np.ones(clip.n_frames)
+    roi_px_idx = system.rows[: len(system.rows) // 2]  # u rows = the ROI pixels' positions in the mask
     phi = np.ascontiguousarray(modes.phi, np.float32) if need_q else None
     buf: list[np.ndarray] = []  # C: project frames in batches (one matrix product per 64 frames)
 
@@ -267,6 +299,8 @@ def estimate_forces(
         x_roi[d.index] = d.x[system.rows]
         rel[d.index] = d.reliable_fraction
         shift[d.index] = d.shift_px
+        if d.reliable_px is not None:
+            roi_rel[d.index] = float(d.reliable_px[roi_px_idx].mean())
         if need_q:
             buf.append(d.x)
             if len(buf) == 64:
@@ -289,6 +323,7 @@ def estimate_forces(
         g=cf.g,
         roi_mean=_roi_mean(x_roi) + shift * [1.0, -1.0],  # the shift back in (v up): the flow as computed
         shift_px=shift,
+        roi_reliable_fraction=roi_rel,
     )
 
 

@@ -123,3 +123,52 @@ def test_a_grey_instrument_on_plain_video_is_masked_with_iou_above_0_8() -> None
     black = tissue(3)
     black[:, :20] = 0  # a dark background at the border is not an instrument
     assert not InstrumentMask()(0, black).any()
+
+
+def test_modes_of_a_clip_with_only_camera_noise_say_so_plainly() -> None:
+    """A still scene seen through a noisy sensor: no motion above the noise floor, and the message says so."""
+    from surgemod.errors import NoMotionError
+    from surgemod.modes import ModeConfig
+    from surgemod.pipeline import ModesPipelineConfig, compute_modes
+
+    rng = np.random.default_rng(5)
+    base = speckle(4)
+    organ = np.zeros(HW, bool)
+    organ[40:200, 60:260] = True
+    cfg = ModesPipelineConfig(modes=ModeConfig(k=5))
+
+    def noisy(level: np.ndarray) -> np.ndarray:
+        return np.clip(colour(level).astype(np.float32) + rng.normal(0, 1.5, (*HW, 3)), 0, 255).astype(np.uint8)
+
+    still = np.stack([noisy(base) for _ in range(40)])
+    with pytest.raises(NoMotionError, match="no motion above the noise floor.*longer clip"):
+        compute_modes(Clip.from_array(still, fps=20.0), organ, config=cfg)
+    # the same camera, the tissue breathing by 0.4 px at bin 2: modes are built
+    ys = np.arange(HW[0], dtype=np.float32)[:, None] * np.ones(HW[1], np.float32)
+    xs = np.ones(HW[0], np.float32)[:, None] * np.arange(HW[1], dtype=np.float32)
+    breathing = []
+    for i in range(40):
+        a = 0.4 * np.sin(2 * np.pi * 2 * i / 40) * np.exp(-((xs - 160) ** 2 + (ys - 120) ** 2) / (2 * 60.0**2))
+        breathing.append(noisy(cv2.remap(base, xs, ys - a.astype(np.float32), cv2.INTER_CUBIC)))
+    basis = compute_modes(Clip.from_array(np.stack(breathing), fps=20.0), organ, config=cfg)
+    assert basis.n_modes > 0
+
+
+def test_a_roi_the_tool_hides_says_so(small_lattice) -> None:
+    """The force of a ROI under the instrument rests on filled-in flow: the result warns; a clear ROI does not."""
+    from surgemod.flow import ArrayToolMask
+    from surgemod.masks import Roi
+    from surgemod.modes import ModeConfig
+    from surgemod.pipeline import ModesPipelineConfig, compute_modes, estimate_forces
+
+    s = small_lattice
+    modes = compute_modes(s.natural, s.mask, config=ModesPipelineConfig(modes=ModeConfig(k=5)))
+    x, y = (int(round(c)) for c in s.contact_xy)
+    roi = Roi(box=(x - 4, y - 4, 9, 9))
+    clear = estimate_forces(s.interaction, modes, roi)
+    assert clear.warnings() == [] and clear.roi_reliable_fraction is not None
+    covered = np.zeros((s.interaction.n_frames, *s.mask.shape), bool)
+    covered[:, y - 6 : y + 7, x - 6 : x + 7] = True  # a tool tip over the whole ROI in every frame
+    hidden = estimate_forces(s.interaction, modes, roi, tool_mask=ArrayToolMask(masks=covered))
+    (warning,) = hidden.warnings()
+    assert "ROI is mostly masked" in warning and float(np.median(hidden.roi_reliable_fraction[1:])) < 0.5

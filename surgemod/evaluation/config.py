@@ -28,7 +28,9 @@ class EvaluateConfig:
     :param roi_size_mm: side of the ROI square on the tissue surface, mm.
     :param roi_offset_mm: distance of the ROI centre from the contact towards the camera, mm.
     :param settle_s: skip this much of each session's start (the sim slab settles under gravity).
-    :param pump_compensation: "template" (subtract the free pumping response, pumping sessions only) or "none".
+    :param pump_compensation: subtract the free pumping response (pumping sessions only): "pressure" (a
+        linear filter of the recorded chamber pressure, fitted on the rest frames; the default: beats vary),
+        "template" (the rest frames phase-folded on the nominal pump period) or "none".
     :param paint_tool: replace tool pixels by the reference frame's before the flow.
     :param residual: the solve's residual compliance ρ (:class:`surgemod.solve.SolveConfig`, default 30: the
         directions the natural clip's modes leave out get ρ·s₀² of compliance; 0 is the paper's inverse).
@@ -45,7 +47,7 @@ class EvaluateConfig:
     roi_size_mm: float = 8.0
     roi_offset_mm: float = 7.0
     settle_s: float = 0.5
-    pump_compensation: str = "template"
+    pump_compensation: str = "pressure"
     paint_tool: bool = True
     residual: float = DEFAULT_RESIDUAL
     signal_fraction: float = 0.1
@@ -67,8 +69,8 @@ class EvaluateConfig:
             raise ConfigError("evaluate.settle_s", self.settle_s, "a time in [0, 5] s")
         if not 0 <= self.signal_fraction < 1:
             raise ConfigError("evaluate.signal_fraction", self.signal_fraction, "a fraction in [0, 1)")
-        if self.pump_compensation not in ("template", "none"):
-            raise ConfigError("evaluate.pump_compensation", self.pump_compensation, "one of template, none")
+        if self.pump_compensation not in ("pressure", "template", "none"):
+            raise ConfigError("evaluate.pump_compensation", self.pump_compensation, "one of pressure, template, none")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

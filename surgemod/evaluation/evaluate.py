@@ -279,9 +279,10 @@ def _args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--pump-compensation",
-        choices=["template", "none"],
-        default="template",
-        help="subtract the free pumping response learned from rest frames (default template)",
+        choices=["pressure", "template", "none"],
+        default="pressure",
+        help="subtract the free pumping response learned from rest frames: from the recorded pressure "
+        "(default), a template folded on the pump period, or none",
     )
     p.add_argument(
         "--no-paint-tool", action="store_true", help="do not paint the tool out of the frames before the flow"

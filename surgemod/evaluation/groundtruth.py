@@ -103,6 +103,8 @@ class SessionStreams:
 
     :param wrench_t_ns: (S,) int64. :param force_n: (S, 3) N, sensor frame.
     :param arm_t_ns: (A,) int64. :param arm_pose: (A, 6): x, y, z mm; rx, ry, rz deg (extrinsic XYZ).
+    :param pressure_t_ns: (P,) int64. :param pressure_bar: (P,): the regulator's measured chamber pressure
+        (empty when the session has none).
     """
 
     wrench_t_ns: np.ndarray
@@ -110,6 +112,8 @@ class SessionStreams:
     arm_t_ns: np.ndarray
     arm_pose: np.ndarray
     events: tuple[tuple[int, str, str], ...] = field(default=())
+    pressure_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    pressure_bar: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def poses_at(self, t_ns: np.ndarray) -> np.ndarray:
         """Arm poses linearly interpolated at ``t_ns``, (T, 6) (held at the ends)."""
@@ -123,17 +127,21 @@ def _stamp(msg) -> int:
 
 
 def read_streams(path: str | Path) -> SessionStreams:
-    """Read /ft/wrench, /arm/state and /session/events of a recorded session (the tolerant reader's way)."""
+    """Read /ft/wrench, /arm/state, /regulator/pressure and /session/events of a recorded session (the
+    tolerant reader's way)."""
     path = Path(path)
     wrench: list[tuple[int, float, float, float]] = []
     arm: list[tuple[int, ...]] = []
     events: list[tuple[int, str, str]] = []
-    for topic, msg in read_topics(path, ["/ft/wrench", "/arm/state", "/session/events"]):
+    pressure: list[tuple[int, float]] = []
+    for topic, msg in read_topics(path, ["/ft/wrench", "/arm/state", "/regulator/pressure", "/session/events"]):
         if topic == "/ft/wrench":
             fo = msg.wrench.force
             wrench.append((_stamp(msg), fo.x, fo.y, fo.z))
         elif topic == "/arm/state":
             arm.append((_stamp(msg), *list(msg.pose)))
+        elif topic == "/regulator/pressure":
+            pressure.append((_stamp(msg), float(msg.fluid_pressure) / 1e5))  # Pa → bar
         else:
             events.append((_stamp(msg), str(msg.kind), str(msg.detail)))
     for topic, rows in (("/ft/wrench", wrench), ("/arm/state", arm)):
@@ -141,8 +149,10 @@ def read_streams(path: str | Path) -> SessionStreams:
             raise InputFileError(path, f"needs at least two messages on {topic}, found {len(rows)}")
     w = np.array(sorted(wrench))
     a = np.array(sorted(arm))
+    pr = np.array(sorted(pressure)).reshape(-1, 2)
     return SessionStreams(wrench_t_ns=w[:, 0].astype(np.int64), force_n=w[:, 1:4], arm_t_ns=a[:, 0].astype(np.int64),
-                          arm_pose=a[:, 1:7], events=tuple(sorted(events)))  # fmt: skip
+                          arm_pose=a[:, 1:7], events=tuple(sorted(events)), pressure_t_ns=pr[:, 0].astype(np.int64),
+                          pressure_bar=pr[:, 1])  # fmt: skip
 
 
 def _rotations(poses: np.ndarray) -> np.ndarray:

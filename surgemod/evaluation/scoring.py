@@ -10,11 +10,13 @@ The steps for a poke session (see :mod:`surgemod.evaluation.evaluate` for the wh
    silhouette cannot drag the flow of the tissue around it.
 3. **ROI** a ``roi_size_mm`` square on the surface, ``roi_offset_mm`` from the contact towards
    the camera (the visible side of the tool), projected to a pixel box.
-4. **Pump compensation** (pumping sessions, ``pump_compensation="template"``): the estimator turns
-   any displacement into force, the 2 Hz pumping included. The free pumping response is learned
-   from the clip's own rest frames (the tool away), phase-folded on the pump period, and
-   subtracted from u and v: what is left is the force that makes the tissue deviate from its free
-   motion, the paper's constraint force. The uncompensated scores are kept beside.
+4. **Pump compensation** (pumping sessions): the estimator turns any displacement into force, the
+   2 Hz pumping included. The free pumping response is learned from the clip's own rest frames (the
+   tool away) and subtracted from u and v: what is left is the force that makes the tissue deviate
+   from its free motion, the paper's constraint force. ``pump_compensation="pressure"`` (default)
+   learns it as a linear filter of the recorded chamber pressure, so it follows beats that vary and
+   breathing; ``"template"`` folds the rest frames on the nominal pump period (exactly periodic
+   pumping only). The uncompensated scores are kept beside.
 5. **Signal** per component: the std of the projected sensor u and v over the norm's
    (:func:`signal_ratios`); the report scores u and v only where it reaches ``signal_fraction``
    (:mod:`surgemod.evaluation.report`).
@@ -49,6 +51,7 @@ from surgemod.evaluation.segments import (
     groups,
     phase_names,
     prepare,
+    pressure_response,
     pump_template,
     roi_box,
     segment,
@@ -146,6 +149,11 @@ def _compensate(pred: np.ndarray, clip: Clip, spec: dict[str, Any], streams: Ses
     if pump is None or cfg.pump_compensation == "none":
         return None
     rest = np.array([p == "rest" for p in phase_names(clip)]) if learn is None else learn
+    if cfg.pump_compensation == "pressure":
+        free = pressure_response(pred, clip.t_ns, rest, pressure_t_ns=streams.pressure_t_ns,
+                                 pressure_bar=streams.pressure_bar, fps=clip.fps)  # fmt: skip
+        if free is not None:
+            return pred - free
     return pred - pump_template(pred, clip.t_ns, rest, pump_hz=pump[0], t_pump_ns=pump[1], fps=clip.fps)
 
 

@@ -23,6 +23,7 @@ __all__ = [
     "phase_names",
     "prepare",
     "pump_template",
+    "pressure_response",
     "roi_box",
     "segment",
     "session_clip",
@@ -141,6 +142,28 @@ def pump_template(uv: np.ndarray, t_ns: np.ndarray, rest: np.ndarray, *, pump_hz
     for c in range(2):  # empty bins: periodic interpolation from their neighbours
         tmpl[:, c] = np.interp(np.arange(n_bins), have, tmpl[have, c], period=n_bins)
     return tmpl[b]
+
+
+def pressure_response(uv: np.ndarray, t_ns: np.ndarray, rest: np.ndarray, *, pressure_t_ns: np.ndarray,
+                      pressure_bar: np.ndarray, fps: float, memory_s: float = 0.6) -> np.ndarray | None:  # fmt: skip
+    """The free response to the recorded chamber pressure at every frame, (T, 2), or None without pressure.
+
+    A linear filter (the pressure now and over the last ``memory_s``, and a constant), fitted by ridge
+    least squares on the ``rest`` frames (the tool away): unlike a phase-folded template it follows beats
+    that vary in rate and size and the breathing swell, because it sees the pressure that drove them.
+    """
+    if len(pressure_t_ns) < 2:
+        return None
+    lags = max(1, int(round(memory_s * fps)))
+    t = np.asarray(t_ns, np.int64)
+    dt = int(round(1e9 / fps))
+    x = np.stack([np.interp(t - k * dt, pressure_t_ns, pressure_bar) for k in range(lags)] + [np.ones(len(t))], 1)
+    if int(rest.sum()) < 2 * (lags + 1):
+        return None
+    a = x[rest]
+    ridge = 1e-3 * np.trace(a.T @ a) / a.shape[1]
+    coef = np.linalg.solve(a.T @ a + ridge * np.eye(a.shape[1]), a.T @ uv[rest])
+    return x @ coef
 
 
 def _pump(spec: dict[str, Any], streams: SessionStreams) -> tuple[float, int] | None:

@@ -26,7 +26,7 @@ from surgemod.evaluation.report import (
     summarise,
 )
 from surgemod.evaluation.scoring import signal_ratios
-from surgemod.evaluation.segments import groups, pump_template, roi_box
+from surgemod.evaluation.segments import groups, pressure_response, pump_template, roi_box
 from surgemod.flow import ArrayToolMask, FlowConfig, iter_flow
 
 
@@ -126,6 +126,34 @@ def test_pump_template_recovers_the_periodic_part() -> None:
         tmpl, periodic, atol=1e-9
     )  # 15 frames per period: every phase bin is seen at rest
     np.testing.assert_allclose(periodic + push - tmpl, push, atol=1e-9)
+
+
+def test_the_pressure_response_follows_beats_that_vary_where_a_template_cannot() -> None:
+    """Pumping with beat-to-beat jitter and breathing: the filter of the recorded pressure removes it."""
+    from drivers.regulator.physiological import PhysiologicalWave
+
+    fps = 30.0
+    t_ns = np.round(5e9 + np.arange(300) / fps * 1e9).astype(np.int64)  # the clip starts 5 s into the pumping
+    wave = PhysiologicalWave(seed=2)
+    p_t = np.arange(0, 15.5e9, 5e6).astype(np.int64)  # the regulator's 200 Hz pressure stream
+    p_bar = np.array([wave.value(t / 1e9) for t in p_t])
+    alpha = 1 - np.exp(-1 / (0.08 * 200))  # the tissue follows the pressure with a 80 ms lag
+    lagged = np.zeros_like(p_bar)
+    for i in range(1, len(p_bar)):
+        lagged[i] = lagged[i - 1] + alpha * (p_bar[i] - lagged[i - 1])
+    free = np.interp(t_ns, p_t, lagged)[:, None] * np.array([[0.3, -1.0]])
+    push = np.zeros((300, 2))
+    push[120:200, 1] = -0.2
+    rest = np.ones(300, bool)
+    rest[110:210] = False
+    got = pressure_response(free + push, t_ns, rest, pressure_t_ns=p_t, pressure_bar=p_bar, fps=fps)
+    assert got is not None
+    left = free + push - got
+    assert np.abs(left - push).max() < 0.1 * 0.2  # the push is what is left, within 10 %
+    tmpl = pump_template(free + push, t_ns, rest, pump_hz=2.0, t_pump_ns=0, fps=fps)
+    folded = free + push - tmpl
+    assert np.abs(folded - push).max() > 3 * np.abs(left - push).max()  # folding cannot follow
+    assert pressure_response(free, t_ns, rest, pressure_t_ns=p_t[:1], pressure_bar=p_bar[:1], fps=fps) is None
 
 
 def test_groups_split_sessions_at_each_new_contact_point() -> None:

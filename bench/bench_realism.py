@@ -83,6 +83,12 @@ def run(args: argparse.Namespace) -> dict[tuple[str, str], list[dict[str, Any]]]
         for realism in args.realism:
             data = args.out / f"{args.size}_{realism}_seed{seed}"
             doc = read_manifest(Storage.at(data)) if (data / "manifest.json").is_file() else None
+            if args.collect:  # only what earlier runs left: their reports
+                for name in args.variants:
+                    tables = args.out / f"report_{data.name}_{name.replace(' ', '_')}" / "tables.json"
+                    if tables.is_file():
+                        results.setdefault((realism, name), []).append(summary(json.loads(tables.read_text())))
+                continue
             if not (doc and doc.get("complete") and doc.get("camera_realism") == realism):
                 t0 = time.perf_counter()
                 generate_dataset(data, DatasetConfig(size=args.size, seed=seed, realism=realism), overwrite=True,
@@ -130,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), metavar="VARIANT",
                    help=f"evaluation variants (default all: {', '.join(VARIANTS)})")  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="Dask workers (default 2; 1 = this process)")
+    p.add_argument("--collect", action="store_true", help="run nothing: tabulate the reports earlier runs left")
     p.add_argument("--out", type=Path, default=Path("realism_bench"), help="working directory (datasets are reused)")
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)

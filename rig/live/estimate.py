@@ -60,7 +60,12 @@ class LiveEstimate:
             )
         except (EstimatorError, ValueError) as exc:
             raise UserError(f"live estimate: {exc}") from None
-        self.config = EstimateConfig()  # the defaults of `surgemod estimate`
+        from surgemod.robust import InstrumentMask, reference_region
+
+        self.config = EstimateConfig()  # the defaults of `surgemod estimate`: robust, instruments found
+        self.tool_mask = InstrumentMask()
+        self.reference = reference_region(self.modes.mask, self.roi.pixels_in(self.modes.mask),
+                                          min_px=self.config.robust.min_reference_px)  # fmt: skip
         self.camera_topic = camera_topic
         self._block = block_when_full
         self._frames: queue.Queue[Any] = queue.Queue(maxsize=queue_frames)
@@ -130,7 +135,8 @@ class LiveEstimate:
                     frame_hw=(int(h), int(w)), source="live camera")  # fmt: skip
         cfg = self.config
         try:
-            for d in iter_displacements(clip, self.modes.mask, flow=cfg.flow, filtering=cfg.filtering):
+            for d in iter_displacements(clip, self.modes.mask, flow=cfg.flow, filtering=cfg.filtering,
+                                        tool_mask=self.tool_mask, robust=cfg.robust, reference=self.reference):  # fmt: skip
                 x_roi = d.x[self.system.rows][None, :]
                 cf = solve_contact_force(x_roi, self.system, fps=clip.fps, config=cfg.solve)
                 stamp, log_time = self._stamps[d.index]

@@ -66,23 +66,11 @@ class SessionRunner:
         passes a fixed epoch so that a session's bytes depend only on its protocol and seed.
     """
 
-    def __init__(
-        self,
-        protocol: Protocol,
-        bench: BenchConfig,
-        out_dir: str | Path,
-        *,
-        sim: bool = True,
-        seed: int = 0,
-        phantom_overrides: Mapping[str, Any] | None = None,
-        camera: bool = True,
-        faults: Sequence[Any] = (),
-        progress: Callable[[Progress], None] | None = None,
-        tags: Mapping[str, Any] | None = None,
-        name: str | None = None,
-        live: Any = None,
-        anchor_utc_ns: int | None = None,
-    ):
+    def __init__(self, protocol: Protocol, bench: BenchConfig, out_dir: str | Path, *, sim: bool = True,
+                 seed: int = 0, phantom_overrides: Mapping[str, Any] | None = None, camera: bool = True,
+                 faults: Sequence[Any] = (), progress: Callable[[Progress], None] | None = None,
+                 tags: Mapping[str, Any] | None = None, name: str | None = None, live: Any = None,
+                 anchor_utc_ns: int | None = None):  # fmt: skip
         self.protocol = protocol
         self.live = live
         self.anchor_utc_ns = anchor_utc_ns
@@ -348,16 +336,13 @@ class SessionRunner:
     def run(self) -> SessionResult:
         """Execute the protocol; returns once the session is over (the devices stay open until close()).
 
-        A bare ``KeyboardInterrupt`` (no handler asked for the abort) retracts, vents and finishes the file
-        like an abort, then is raised again; :attr:`result` holds the aborted session.
+        A bare Ctrl-C (no handler asked for an abort: a script, a dataset) aborts safely, finishes the
+        file (:attr:`result`), then raises ``KeyboardInterrupt`` again, so the caller stops too.
         """
         if not self._opened:
             self.open()
         wall0 = time.perf_counter()
-        status, error = "completed", None
-        # A Ctrl-C that no signal handler turned into an abort request (a script, a dataset): stop safely
-        # and finish the file, then pass it on, so the caller stops too instead of going to its next session.
-        interrupted = False
+        status, error, interrupted = "completed", None, False
         try:
             try:
                 self._execute()

@@ -216,17 +216,19 @@ def test_tool_mask_roi_and_painting() -> None:
 
 @pytest.mark.slow
 def test_phantom_pokes_correlate_with_the_ft_sensor(evaluation) -> None:
-    """Issue 10: modes from the natural-motion clip, then pokes: max NCC of the norm >= 0.85 (u, v reported)."""
+    """Modes from the natural-motion clip, then pokes, on realistic footage (the dataset default: noise, a
+    swaying camera, glints, beats that vary): CC of the norm >= 0.85 and every clip >= 0.80 in v (issue 15's
+    goals), and above the naive baseline, the ROI's mean flow, measured in the same run (issue 15's margin of
+    0.15 is a paper-size figure: bench/bench_realism.py; these 5 s sessions give the camera less time to drift)."""
     by = {s.clip_id: s for s in evaluation.scores}
     assert set(by) == {"phantom_01_force_scale_static", "phantom_02_breathing_noise_pumping"}
     for s in by.values():
-        m = s.metrics
+        m, naive = s.metrics, s.baseline
         print(f"{s.clip_id}: CC norm {m['norm']['ncc']:.3f} (lag {m['norm']['lag_s']:+.2f} s), "
-              f"u {m['u']['ncc']:.3f}, v {m['v']['ncc']:.3f}")  # fmt: skip
+              f"u {m['u']['ncc']:.3f}, v {m['v']['ncc']:.3f}; baseline norm {naive['norm']['ncc']:.3f}")  # fmt: skip
         assert m["norm"]["ncc"] >= 0.85 and abs(m["norm"]["lag_s"]) <= 1.0
-        assert (
-            m["v"]["ncc"] >= 0.85
-        )  # a normal push is mostly vertical in this view; u is near noise at the centre
+        assert m["v"]["ncc"] >= 0.80  # a normal push is mostly vertical in this view; u is near noise at the centre
+        assert m["norm"]["ncc"] >= naive["norm"]["ncc"] + 0.05  # the camera's sway is not force
     pumped = by["phantom_02_breathing_noise_pumping"]
     assert (
         pumped.metrics_raw is not None and pumped.metrics_raw["norm"]["ncc"] < pumped.metrics["norm"]["ncc"]
@@ -276,7 +278,7 @@ def test_cli_evaluate_twice_gives_identical_numbers(phantom_dataset, evaluation,
     assert "### Validation metrics" in capsys.readouterr().out
     first = (evaluation.out_dir / "tables.json").read_bytes()
     assert (tmp_path / "again" / "tables.json").read_bytes() == first
-    assert json.loads(first)["config"]["pump_compensation"] == "template"
+    assert json.loads(first)["config"]["pump_compensation"] == "pressure"
 
 
 def test_cli_evaluate_without_a_dataset_is_one_line_exit_2(tmp_path, capsys) -> None:

@@ -131,7 +131,6 @@ class CameraDegrader:
                  seed: int = 0):  # fmt: skip
         self.realism = realism
         self.K = np.asarray(camera_matrix, np.float64)
-        self.hw = frame_hw
         self._rng = np.random.default_rng([seed, 0xCA3E7A])
         self.sway = MountSway(realism, np.random.default_rng([seed, 0x5A7]))
         h, w = frame_hw

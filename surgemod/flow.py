@@ -254,10 +254,7 @@ def _grow(mask: np.ndarray, px: int) -> np.ndarray:
 
 def _tool_on_ref_grid(tool: np.ndarray, fwd: np.ndarray, dilate_px: int) -> np.ndarray:
     """Tool pixels of frame t pulled back to the reference grid through the flow (p -> p + f(p))."""
-    t = tool.astype(np.uint8)
-    if dilate_px > 0:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
-        t = cv2.dilate(t, k)
+    t = _grow(tool, dilate_px).astype(np.uint8)
     h, w = t.shape
     xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     pulled = cv2.remap(

@@ -62,9 +62,6 @@ class RobustConfig:
         """Every robustness piece off: the estimator on the flow as it is."""
         return cls(global_motion=False, specular=False)
 
-    def describe(self) -> str:
-        on = [n for n, v in (("global motion removed", self.global_motion), ("specular masked", self.specular)) if v]
-        return ", ".join(on) or "off"
 
 
 def specular_mask(frame: np.ndarray, config: RobustConfig | None = None) -> np.ndarray:

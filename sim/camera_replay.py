@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 
 from drivers.base import Camera, DeviceConnectionError, DeviceEvent, DeviceStatus, ImageSample
+from drivers.threads import join_started
 
 COLOR_TOPICS = ("/camera/color", "/camera/color/compressed")
 Stamp = Literal["recorded", "now"]
@@ -115,8 +116,7 @@ class FrameReplayCamera(Camera):
         if self.status is not DeviceStatus.RUNNING:
             return
         self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join()
+        join_started(self._thread)
         self._thread = None
         super().stop()
 

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from drivers.threads import join_started
 from sim.phantom import HOME_POSE, Phantom, PhantomConfig
 from sim.trajectory import TrapezoidalMove
 
@@ -174,7 +175,7 @@ class SimWorld:
     def stop_paced(self) -> None:
         self._pacing.clear()
         if self._pacer is not None:
-            self._pacer.join()
+            join_started(self._pacer)
             self._pacer = None
 
     def close(self) -> None:

@@ -13,6 +13,7 @@ import time
 from abc import abstractmethod
 
 from drivers.base import Camera, DeviceEvent, DeviceStatus
+from drivers.threads import join_started
 
 __all__ = ["ThreadedCamera"]
 
@@ -55,7 +56,7 @@ class ThreadedCamera(Camera):
         """Ask the capture loop to stop and wait until it has returned."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join()
+            join_started(self._thread)
             self._thread = None
 
     def _count_seq(

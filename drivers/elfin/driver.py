@@ -49,6 +49,7 @@ from drivers.elfin.config import ElfinConfig, ElfinMotionBlockedError
 from drivers.elfin.dialects import make_dialect
 from drivers.elfin.polling import PolledSample, StatePolling
 from drivers.elfin.servo import ServoStreaming
+from drivers.threads import join_started
 from drivers.transport import TcpTransport
 
 FSM_RESETTING = 19
@@ -131,7 +132,7 @@ class ElfinArm(ServoStreaming, StatePolling, Arm):
         """Stop polling (not the arm: see :meth:`stop_motion`)."""
         self._stop_poll.set()
         if self._poller is not None:
-            self._poller.join()
+            join_started(self._poller)
             self._poller = None
         super().stop()
 

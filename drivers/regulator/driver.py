@@ -51,6 +51,7 @@ from drivers.regulator.config import (
 )
 from drivers.regulator.polling import PressurePolling
 from drivers.regulator.profile import CommandWrite, RegulatorProfile, RegulatorStatus, load_profile
+from drivers.threads import join_started
 
 __all__ = [
     "ModbusRegulator",
@@ -408,8 +409,7 @@ class ModbusRegulator(PressurePolling, PressureRegulator):
             self._poll_stop.set()
             with self._write_cv:
                 self._write_cv.notify_all()
-            if thread is not threading.current_thread():
-                thread.join(timeout=5.0)
+            join_started(thread, 5.0)
             self._poll_thread = None
 
 

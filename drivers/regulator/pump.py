@@ -23,6 +23,7 @@ import numpy as np
 from drivers.base import PressureRegulator, PressureSample, SafetyError, Sample
 from drivers.clock import MONOTONIC, Clock
 from drivers.regulator.waveform import Waveform
+from drivers.threads import join_started
 
 __all__ = ["Pump", "PumpReport", "dominant_frequency_hz"]
 
@@ -226,9 +227,7 @@ class Pump:
     # ------------------------------------------------------------------ internals
     def _join(self, timeout_s: float | None) -> None:
         thread = self._thread
-        if thread is not None:
-            thread.join(timeout_s)
-        if thread is None or not thread.is_alive():
+        if join_started(thread, timeout_s):
             self.regulator.unsubscribe(self._on_sample)
 
     def _on_sample(self, sample: Sample) -> None:

@@ -44,6 +44,7 @@ from drivers.sri.config import (
     SriReplyError,
 )
 from drivers.sri.decoder import FrameDecoder, Received
+from drivers.threads import join_started
 from drivers.transport import Transport, open_transport
 
 __all__ = ["SriAckTimeoutError", "SriCommandError", "SriConfig", "SriFtSensor", "SriReplyError"]
@@ -171,7 +172,7 @@ class SriFtSensor(ForceTorqueSensor):
         """Stop the acquisition thread and the box's stream; safe when not running."""
         if self._thread is not None:
             self._halt.set()
-            self._thread.join(timeout=10 * self.config.ack_timeout_s + 5)
+            join_started(self._thread, 10 * self.config.ack_timeout_s + 5)
             self._thread = None
         if self.status is DeviceStatus.RUNNING:
             self.status = DeviceStatus.CONFIGURED

@@ -118,6 +118,20 @@ def call_task(
     try:
         value = fn(*pos, **kw)
     except Exception as exc:  # noqa: BLE001 - a failing task is data: reported, the others go on
+        if _while_interrupted(exc):  # an error raised while a Ctrl-C unwound the task: the Ctrl-C is what happened
+            raise KeyboardInterrupt from exc
         return TaskOutcome(key=key, ok=False, error=f"{type(exc).__name__}: {exc}".splitlines()[0],
                            traceback=traceback.format_exc(), wall_s=time.perf_counter() - t0, **place)  # fmt: skip
     return TaskOutcome(key=key, ok=True, value=value, wall_s=time.perf_counter() - t0, **place)
+
+
+def _while_interrupted(exc: BaseException) -> bool:
+    """True when ``exc`` was raised while handling a KeyboardInterrupt (one is in its context chain)."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__context__
+    return False

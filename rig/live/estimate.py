@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.threads import join_started
 from rig.errors import UserError
 
 __all__ = ["FORCE_TOPIC", "LiveEstimate", "LiveTee"]
@@ -107,8 +108,7 @@ class LiveEstimate:
             self._frames.put(_END, timeout=None if self._block else timeout_s)
         except queue.Full:
             return False
-        self._thread.join(None if self._block else timeout_s)
-        return not self._thread.is_alive()
+        return join_started(self._thread, None if self._block else timeout_s)
 
     def stats(self) -> dict[str, Any]:
         """Frames estimated and dropped, and the error that stopped the estimate, if any."""

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.threads import join_started
 from rig.errors import UserError
 from rig.live.config import LiveConfig
 from rig.record.frames import TF_STATIC_TOPIC
@@ -177,7 +178,7 @@ class LiveServer:
         if self._thread is not None:
             self.flush(timeout_s)
             self._queue.put(_STOP)
-            self._thread.join(timeout_s)
+            join_started(self._thread, timeout_s)
             if self._first_subscriber.is_set():
                 time.sleep(LINGER_S)  # let the server's outboxes reach the clients before it stops
         if self._server is not None:

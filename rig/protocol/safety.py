@@ -33,6 +33,7 @@ from drivers.base import (
     WrenchSample,
 )
 from drivers.clock import Clock
+from drivers.threads import join_started
 
 __all__ = [
     "GuardedArm",
@@ -345,7 +346,7 @@ class SafetyTicker:
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
-            self._thread.join()
+            join_started(self._thread)
             self._thread = None
 
 

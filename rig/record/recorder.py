@@ -35,6 +35,7 @@ from drivers.base import (
     Sample,
     WrenchSample,
 )
+from drivers.threads import join_started
 from rig.errors import RecorderError
 from rig.record import messages as msgs
 from rig.record.clockonline import OnlineClock
@@ -210,7 +211,7 @@ class Recorder:
             self._live.flush()  # what the live view still computes (forces) is queued before the end
         self._closed = True
         self._queue.put(_STOP)
-        self._thread.join()
+        join_started(self._thread)
         writer = self._writer
         if writer is None:
             return

@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 from drivers.elfin.codec import Reply, ReplyStatus, Request, split_frame
 from drivers.elfin.dialects import DialectName
+from drivers.threads import join_started
 from sim.devices.elfin_fsm import ElfinSimConfig, FailCode, RefusedError
 from sim.devices.elfin_servo import SERVO_COMMANDS, ServoController
 
@@ -123,7 +124,7 @@ class ElfinSimulator(ServoController):
         """Close every connection and the listening socket; re-raises an exception from ``flange_sink``."""
         if self._loop is not None and self._stopping is not None and self._thread is not None:
             self._loop.call_soon_threadsafe(self._stopping.set)
-            self._thread.join()
+            join_started(self._thread)
             self._thread = None
         if self._error is not None:
             error, self._error = self._error, None

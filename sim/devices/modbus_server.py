@@ -17,6 +17,8 @@ from typing import Any, Literal
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 from pymodbus.simulator import SimDevice
 
+from drivers.threads import join_started
+
 __all__ = ["ModbusServerThread", "PtyLink"]
 
 
@@ -56,7 +58,7 @@ class PtyLink:
         if not self._fds:
             return
         os.write(self._wake_w, b"x")
-        self._thread.join(timeout=2.0)
+        join_started(self._thread, 2.0)
         for fd in [*self._fds, self._wake_r, self._wake_w]:
             os.close(fd)
         self._fds = []
@@ -161,7 +163,7 @@ class ModbusServerThread:
             if self._server is not None:
                 asyncio.run_coroutine_threadsafe(self._server.shutdown(), loop).result(timeout=5.0)
             loop.call_soon_threadsafe(loop.stop)
-            thread.join(timeout=5.0)
+            join_started(thread, 5.0)
         self._thread = self._loop = self._server = None
         if self._link is not None:
             self._link.close()

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Self
 
 from drivers.sri.codec import Ack, CheckMode, CodecError, Command, Frame, UploadFormat
+from drivers.threads import join_started
 from sim.devices.byte_ports import BytePort, PtyPort, TcpPort
 from sim.devices.sri_faults import SriFaults, SriLedger, Wrench6, _Segment, scripted_wrench
 
@@ -125,7 +126,7 @@ class SriSimulator:
         """Stop the thread and close the port (idempotent)."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=5.0)
+            join_started(self._thread, 5.0)
             self._thread = None
         if self._port is not None:
             self._drop_output()

@@ -55,6 +55,21 @@ def test_in_process_runs_in_order_and_reports_failures() -> None:
     assert seen == [o.key for o in out] and all(o.worker == "in-process" for o in out)
 
 
+def cleanup_fails_after_ctrl_c(_x: int) -> int:
+    """A task whose clean-up raises while a Ctrl-C unwinds it (as joining an unstarted thread did)."""
+    try:
+        raise KeyboardInterrupt
+    finally:
+        raise RuntimeError("cannot join thread before it is started")
+
+
+def test_an_error_raised_while_a_ctrl_c_unwinds_a_task_is_the_ctrl_c() -> None:
+    with open_engine(ExecutionConfig(workers=1, progress=False)) as engine, pytest.raises(KeyboardInterrupt):
+        engine.run([Task(key="t", fn=cleanup_fails_after_ctrl_c, args=(0,))])
+    with open_engine(ExecutionConfig(workers=1, progress=False)) as engine:  # a plain error is still data
+        assert engine.run([Task(key="bad", fn=square, args=(3,))])[0].error == "ValueError: three is bad"
+
+
 @pytest.mark.slow
 @pytest.mark.subprocess
 def test_local_cluster_gives_the_same_outcomes_from_other_processes() -> None:

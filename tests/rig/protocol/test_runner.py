@@ -356,3 +356,32 @@ phantom = {{ cellcount = [4, 4, 1] }}
         assert abs(fz.mean() - 3.0) <= 0.3
     assert s.pressure[-1, 1] < 0.01
     assert s.pose[-1, 1:4] == pytest.approx(HOME, abs=0.1)
+
+
+@pytest.mark.parametrize("part", ["sim world pacer", "recorder writer"])
+def test_a_ctrl_c_before_a_worker_thread_starts_leaves_the_stop_path_working(part, tmp_path, monkeypatch):
+    """A Ctrl-C between creating a thread and starting it must reach the caller, not become a RuntimeError."""
+    import threading
+
+    from rig.record.recorder import Recorder, TimeAnchor
+    from sim.phantom import PhantomConfig
+    from sim.world import SimWorld
+
+    real_start = threading.Thread.start
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    if part == "sim world pacer":
+        thing = SimWorld(PhantomConfig(cellcount=(4, 4, 1)), render=False)
+        begin, end = thing.start_paced, thing.stop_paced
+    else:
+        thing = Recorder(tmp_path / "s.mcap", anchor=TimeAnchor(monotonic_ns=0, utc_ns=0))
+        begin, end = thing.open, thing.close
+    monkeypatch.setattr(threading.Thread, "start", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        begin()
+    monkeypatch.setattr(threading.Thread, "start", real_start)
+    end()  # before drivers.threads.join_started: "cannot join thread before it is started"
+    if part == "recorder writer":
+        assert inspect_session(tmp_path / "s.mcap") is not None  # the file is finished and readable

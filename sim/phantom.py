@@ -44,6 +44,12 @@ class PhantomConfig:
     :param texture_style: palette name ("silicone" or "exvivo").
     :param chamber_half_mm: half side of the square pumped region under the slab centre.
     :param tool_mass_kg: mass of the tool below the F/T sensor.
+    :param view: the camera's named view (:data:`sim.views.CAMERA_VIEWS`); it fills in whichever of
+        ``camera_pos_m``, ``camera_xyaxes`` and ``fovy_deg`` are not given.
+    :param inclusion_mm: a stiffer inclusion, (x, y, radius) mm: the slab's lower and middle grid nodes
+        within the radius are held to their rest positions by springs of ``inclusion_stiffness_n_m``
+        per axis, as a hard nodule under the surface holds the tissue above it (it neither pumps nor
+        gives under a poke as the rest does). None: a uniform slab.
     """
 
     cellcount: tuple[int, int, int] = (8, 8, 2)
@@ -55,17 +61,34 @@ class PhantomConfig:
     impratio: float = 3.0
     width: int = 640
     height: int = 480
-    fovy_deg: float = 50.0
+    fovy_deg: float | None = None
     texture_seed: int = 0
     texture_style: str = "silicone"
     chamber_half_mm: float = 30.0
     tool_mass_kg: float = 0.05
     pump_timeconst_s: float = 0.03
-    camera_pos_m: tuple[float, float, float] = (0.0, -0.0634, 0.161)
-    camera_xyaxes: tuple[float, ...] = (1, 0, 0, 0, 0.906, 0.423)
+    view: str = "overhead"
+    camera_pos_m: tuple[float, float, float] | None = None
+    camera_xyaxes: tuple[float, ...] | None = None
+    inclusion_mm: tuple[float, float, float] | None = None
+    inclusion_stiffness_n_m: float = 20000.0
     extra: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        from sim.views import camera_view
+
+        for name, value in camera_view(self.view).items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+        for name in ("camera_pos_m", "camera_xyaxes"):
+            object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        if self.inclusion_mm is not None:
+            inc = tuple(float(v) for v in self.inclusion_mm)
+            if len(inc) != 3 or inc[2] <= 0 or max(abs(inc[0]), abs(inc[1])) >= 40.0:
+                raise ValueError(f"inclusion_mm must be (x, y, radius) mm inside the 80 mm slab, got {self.inclusion_mm!r}")
+            if self.inclusion_stiffness_n_m <= 0:
+                raise ValueError(f"inclusion_stiffness_n_m must be > 0, got {self.inclusion_stiffness_n_m}")
+            object.__setattr__(self, "inclusion_mm", inc)
         if len(self.cellcount) != 3 or any(int(c) < 1 for c in self.cellcount):
             raise ValueError(f"cellcount must be three positive ints, got {self.cellcount!r}")
         if not 0.0 < self.poisson < 0.5:
@@ -154,6 +177,7 @@ class Phantom:
         texture = speckle_texture(cfg.texture_seed, style=cfg.texture_style)
         spec = mujoco.MjSpec.from_string(_mjcf(cfg), assets={"speckle.png": png_bytes(texture)})
         self._add_chamber(spec)
+        self._add_inclusion(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -196,6 +220,26 @@ class Phantom:
             raise ValueError(f"chamber_half_mm={self.config.chamber_half_mm} covers no free bottom node")
         actuator = spec.add_actuator(name="pump", target="chamber", trntype=mujoco.mjtTrn.mjTRN_TENDON)
         actuator.set_to_cylinder(timeconst=self.config.pump_timeconst_s, bias=0.0, area=1.0)
+
+    def _add_inclusion(self, spec: mujoco.MjSpec) -> None:
+        """Springs to rest on every slide of the lower and middle nodes within the inclusion's radius."""
+        if self.config.inclusion_mm is None:
+            return
+        cx, cy, cz = self.config.cellcount
+        x0, y0, radius = (v / 1000.0 for v in self.config.inclusion_mm)
+        held = 0
+        for body in spec.bodies:
+            if not body.name.startswith("ph_"):
+                continue
+            i, j, k = map(int, body.name.split("_")[1:])
+            x, y = -0.040 + i * 0.080 / cx, -0.040 + j * 0.080 / cy
+            if k >= cz or math.hypot(x - x0, y - y0) > radius + 1e-9:
+                continue
+            for joint in body.joints:
+                joint.stiffness = [self.config.inclusion_stiffness_n_m, 0.0, 0.0]
+            held += bool(body.joints)
+        if held == 0:
+            raise ValueError(f"inclusion_mm={self.config.inclusion_mm} holds no free grid node: make it larger")
 
     # ------------------------------------------------------------------ commands
     @property

@@ -4,11 +4,13 @@
     rig dataset --sim --out data --size paper --seed 1   # 15 poke sessions per environment
     rig dataset --sim --out data --resume                # after an interruption: record only what is missing
     rig dataset --sim --out sweep --sweep young_pa=2e5,4e5,8e5 --sweep texture_seed=0,1   # the product
+    rig dataset --sim --out near --view oblique --environments phantom,inclusion   # close view, stiff nodule
     surgemod evaluate data                               # the paper's tables and figures
 
 Two environments (a silicone-like phantom and a stiffer, differently textured ex-vivo-like one),
 a natural-motion baseline each, the four experiments in static and pumping variants, no-contact
-controls; seeds, protocol overrides, outcomes, hashes and how it was computed in DIR/manifest.json.
+controls (``--environments`` adds ``inclusion``, a slab with a stiff nodule; ``--view oblique`` puts
+the camera close and low); seeds, protocol overrides, outcomes, hashes and how it was computed in DIR/manifest.json.
 Sessions are recorded in parallel (``--workers``, default one per core), on a Dask cluster
 (``--scheduler``) or on Slurm (``--cluster slurm --cluster-config TOML``); the files are the same.
 """
@@ -32,6 +34,17 @@ def _image_size(text: str) -> tuple[int, int]:
     return int(m.group(2)), int(m.group(1))
 
 
+def _environments(text: str) -> tuple[str, ...]:
+    """``phantom,exvivo`` → a tuple of known environment names (argparse type)."""
+    from rig.dataset import ENVIRONMENTS
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in ENVIRONMENTS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"expected names of {', '.join(ENVIRONMENTS)} separated by commas, got {text!r}")
+    return names
+
+
 def cmd_dataset(args: argparse.Namespace) -> int:
     """Generate the dataset; exit code 0 when every session completed, 1 otherwise, 130 on Ctrl-C."""
     from rig.dataset import ENVIRONMENTS, DatasetConfig, dataset_plan, generate_dataset
@@ -48,8 +61,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     kw = {} if args.image_size is None else {"image_hw": args.image_size}
     if args.natural_s is not None:
         kw["natural_s"] = args.natural_s
+    if args.environments is not None:
+        kw["environments"] = args.environments
     sweeps = tuple(parse_sweep(s) for s in args.sweep or ())
-    cfg = DatasetConfig(size=args.size, seed=args.seed, sweeps=sweeps, realism=args.realism, **kw)
+    cfg = DatasetConfig(size=args.size, seed=args.seed, sweeps=sweeps, realism=args.realism, view=args.view,
+                        **kw)  # fmt: skip
     plan = dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s, environments=cfg.environments)
     if args.only:
         plan = [s for s in plan if any(fnmatch.fnmatch(s.name, g) for g in args.only)]
@@ -82,7 +98,9 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Add ``rig dataset`` to the rig CLI."""
+    from rig.dataset import ENVIRONMENTS
     from rig.execution import add_execution_arguments
+    from sim.views import CAMERA_VIEWS
 
     p = subparsers.add_parser(
         "dataset", help="record a simulated dataset with the paper's design (for surgemod evaluate)",
@@ -110,6 +128,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--realism", choices=["clean", "realistic"], default="realistic",
                    help="the simulated camera: realistic (shot/read noise, gain flicker, vignetting, blur, lens "
                         "distortion, JPEG, a swaying mount) or clean (the renders as they are); default realistic")  # fmt: skip
+    p.add_argument("--view", choices=sorted(CAMERA_VIEWS), default="overhead",
+                   help="where the camera stands: overhead (the bench camera) or oblique (close and low, the "
+                        "tissue filling the frame, the tool's shaft crossing it); default overhead")  # fmt: skip
+    p.add_argument("--environments", type=_environments, metavar="NAME,...",
+                   help=f"which environments to record, of {', '.join(ENVIRONMENTS)} (default phantom,exvivo: "
+                        "the paper's; inclusion is a slab with a stiff nodule)")  # fmt: skip
     p.add_argument("--sweep", action="append", metavar="KEY=V1,V2",
                    help="record the plan once per value of a phantom parameter (repeat: the product)")  # fmt: skip
     p.add_argument(

@@ -112,7 +112,8 @@ def generate_dataset(
     for s in plan:
         _load(s)  # every override is checked before anything runs
     h, w = cfg.image_hw
-    phantoms = {name: {**env.phantom, "width": w, "height": h} for name, env in envs.items()}
+    view = {} if cfg.view == "overhead" else {"view": cfg.view}  # overhead: PhantomConfig's own default
+    phantoms = {name: {**env.phantom, "width": w, "height": h, **view} for name, env in envs.items()}
     folder = {name: "" if flat else name for name in envs}
     requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment], cfg.realism))
                 for s in plan}  # fmt: skip
@@ -220,6 +221,7 @@ def _manifest_doc(cfg: DatasetConfig, envs: dict[str, Any], sessions: list[dict[
         "image_hw": list(cfg.image_hw),
         "natural_s": cfg.natural_s,
         "camera_realism": cfg.realism,
+        "camera_view": cfg.view,
         "sweeps": [{"key": s.key, "values": list(s.texts)} for s in cfg.sweeps],
         "backend": "sim",
         "generator": "rig dataset --sim (rig/dataset/generate.py)",

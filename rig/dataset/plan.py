@@ -21,6 +21,7 @@ from rig.errors import UserError
 
 __all__ = [
     "ENVIRONMENTS",
+    "PAPER_ENVIRONMENTS",
     "SIZES",
     "DatasetConfig",
     "Environment",
@@ -52,7 +53,8 @@ class Environment:
     sweep: dict[str, Any] = field(default_factory=dict)
 
 
-#: the paper's two platforms: a silicone phantom and an ex-vivo heart (here a stiffer, darker slab)
+#: the paper's two platforms, a silicone phantom and an ex-vivo heart (here a stiffer, darker slab),
+#: and a slab with a stiffer inclusion (issue 15's scene realism: tissue is not uniform)
 ENVIRONMENTS: dict[str, Environment] = {
     "phantom": Environment(name="phantom", description="silicone-like slab (E = 0.4 MPa, silicone speckle)"),
     "exvivo": Environment(
@@ -61,7 +63,15 @@ ENVIRONMENTS: dict[str, Environment] = {
         phantom={"young_pa": 1.2e6, "texture_style": "exvivo", "texture_seed": 7},
         depth_scale=0.4,
     ),
+    "inclusion": Environment(
+        name="inclusion",
+        description="silicone-like slab with a stiff nodule under (10, 10) mm, radius 12 mm (not in the paper)",
+        phantom={"inclusion_mm": (10.0, 10.0, 12.0), "texture_seed": 3},
+        depth_scale=0.8,
+    ),
 }
+#: the environments a dataset records unless told otherwise: the paper's two platforms
+PAPER_ENVIRONMENTS: tuple[str, ...] = ("phantom", "exvivo")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,21 +107,28 @@ class DatasetConfig:
         recorded once per combination of their values.
     :param realism: the simulated camera's preset (:data:`sim.camera_realism.REALISM_PRESETS`):
         "realistic" (noise, sway, lens, JPEG; the default) or "clean" (the renders as they are).
+    :param view: where the camera stands (:data:`sim.views.CAMERA_VIEWS`): "overhead" (the bench
+        camera, the default) or "oblique" (close, low, the tissue filling the frame).
     """
 
     size: str = "small"
     seed: int = 0
     image_hw: tuple[int, int] = (240, 320)
     natural_s: float = 7.0
-    environments: tuple[str, ...] = ("phantom", "exvivo")
+    environments: tuple[str, ...] = PAPER_ENVIRONMENTS
     sweeps: tuple[Any, ...] = ()
     realism: str = "realistic"
+    view: str = "overhead"
 
     def __post_init__(self) -> None:
         from sim.camera_realism import REALISM_PRESETS
 
         if self.realism not in REALISM_PRESETS:
             raise UserError(f"dataset realism: expected one of {', '.join(REALISM_PRESETS)}, got {self.realism!r}")
+        from sim.views import CAMERA_VIEWS
+
+        if self.view not in CAMERA_VIEWS:
+            raise UserError(f"dataset view: expected one of {', '.join(sorted(CAMERA_VIEWS))}, got {self.view!r}")
         if self.size not in SIZES:
             raise UserError(f"dataset size: expected one of {list(SIZES)}, got {self.size!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
@@ -225,7 +242,7 @@ def _pokes(env: Environment, size: str) -> list[tuple[str, str, Variant, str, li
 
 
 def dataset_plan(size: str = "small", *, seed: int = 0, natural_s: float = 7.0,
-                 environments: Sequence[str] = ("phantom", "exvivo")) -> list[SessionSpec]:  # fmt: skip
+                 environments: Sequence[str] = PAPER_ENVIRONMENTS) -> list[SessionSpec]:  # fmt: skip
     """Every session of a dataset, in recording order (baseline first in each environment)."""
     specs: list[SessionSpec] = []
 

@@ -63,7 +63,7 @@ COMPONENTS: tuple[tuple[str, str], ...] = (("Norm", "norm"), ("u (→)", "u"), (
                                            ("u (→), all clips", "u_all"), ("v (↑), all clips", "v_all"))  # fmt: skip
 #: default share of the projected norm's std a component needs to be scored (EvaluateConfig.signal_fraction)
 SIGNAL_FRACTION = 0.1
-ENV_LABELS = {"phantom": "Phantom", "exvivo": "Ex-Vivo"}
+ENV_LABELS = {"phantom": "Phantom", "exvivo": "Ex-Vivo", "inclusion": "Inclusion"}
 CONDITIONS: tuple[tuple[str, str], ...] = (("static", "normal"), ("static", "shear"), ("pumping", "normal"),
                                            ("pumping", "shear"))  # fmt: skip
 #: the paper's CC table (mean, std) for side-by-side reports: column → component → (mean, std)

@@ -200,3 +200,15 @@ def test_cli_reports_a_bad_bench_config_in_one_line_with_exit_2(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr == "error: mybench.toml: limits.max_force_n: expected a number, got 'lots'\n"
+
+
+def test_the_sim_camera_view_and_an_inclusion_come_from_the_sim_phantom_table(tmp_path):
+    from sim.views import CAMERA_VIEWS
+
+    path = tmp_path / "bench.toml"
+    path.write_text(BASE + '[sim]\nphantom = { view = "oblique", inclusion_mm = [10, 10, 12] }\n', encoding="utf-8")
+    cfg = load_bench_config(path).phantom_config()
+    assert cfg.camera_pos_m == CAMERA_VIEWS["oblique"]["camera_pos_m"] and cfg.inclusion_mm == (10.0, 10.0, 12.0)
+    path.write_text(BASE + '[sim]\nphantom = { view = "sideways" }\n', encoding="utf-8")
+    with pytest.raises(UserError, match=r"sim\.phantom: .*view: expected one of oblique, overhead, got 'sideways'"):
+        load_bench_config(path).phantom_config()

@@ -106,3 +106,45 @@ def test_rendered_frame_shows_the_textured_slab():
     patch = img[int(v) + 10:int(v) + 50, int(u) - 40:int(u) + 40].astype(float)
     assert patch.std() > 10
     p.close()
+
+
+def _depth_force(config: PhantomConfig, point_mm, depth_mm: float) -> float:
+    p = Phantom(config, render=False)
+    x, y = point_mm
+    _settle(p, (x, y, CONTACT_Z_MM + 2.0, 0.0, 0.0, 0.0))
+    force = _settle(p, (x, y, CONTACT_Z_MM - depth_mm, 0.0, 0.0, 0.0), steps=300)
+    p.close()
+    return force
+
+
+def test_a_stiff_inclusion_stiffens_the_slab_above_it_and_little_elsewhere():
+    nodule = PhantomConfig(inclusion_mm=(10.0, 10.0, 12.0))
+    over, uniform_over = _depth_force(nodule, (10, 10), 2.0), _depth_force(PhantomConfig(), (10, 10), 2.0)
+    far, uniform_far = _depth_force(nodule, (-20, -20), 2.0), _depth_force(PhantomConfig(), (-20, -20), 2.0)
+    assert over > 1.3 * uniform_over > 0.5  # the nodule holds the tissue above it
+    assert abs(far - uniform_far) < 0.15 * uniform_far  # 40 mm away the slab is the uniform one
+    with pytest.raises(ValueError, match="inclusion_mm"):
+        PhantomConfig(inclusion_mm=(50.0, 0.0, 5.0))
+    with pytest.raises(ValueError, match="holds no free grid node"):
+        Phantom(PhantomConfig(inclusion_mm=(5.0, 5.0, 1.0)), render=False)
+
+
+def test_the_oblique_view_fills_the_frame_with_tissue_and_the_shaft_crosses_it():
+    from sim.views import camera_view
+
+    with pytest.raises(ValueError, match="oblique, overhead"):
+        camera_view("sideways")
+    fractions = {}
+    for view in ("overhead", "oblique"):
+        p = Phantom(PhantomConfig(view=view, width=160, height=120))
+        p.step()
+        fractions[view] = float((p.render().max(axis=2) > 20).mean())  # lit pixels: the slab (the floor is black)
+        contact = p.project_world(np.array([[0.0, 0.0, SLAB_TOP_M]]))[0]
+        shaft = p.project_world(np.array([[0.0, 0.0, SLAB_TOP_M + 0.02]]))[0]
+        far_edge = p.project_world(np.array([[0.0, 0.040, SLAB_TOP_M]]))[0]
+        p.close()
+        if view == "oblique":
+            # 20 mm up the shaft projects onto the tissue between the contact and the slab's far edge
+            assert far_edge[1] < shaft[1] < contact[1] - 15
+    assert fractions["oblique"] > 0.6 > 0.3 > fractions["overhead"]
+    assert PhantomConfig(view="oblique", fovy_deg=30.0).fovy_deg == 30.0  # an explicit field wins

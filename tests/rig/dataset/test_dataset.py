@@ -6,6 +6,7 @@ import argparse
 import json
 from collections import Counter
 
+import cv2
 import numpy as np
 import pytest
 
@@ -68,6 +69,8 @@ def test_config_errors_name_the_field() -> None:
         DatasetConfig(seed=-1)
     with pytest.raises(UserError, match="environments.*mars"):
         DatasetConfig(environments=("mars",))
+    with pytest.raises(UserError, match="view: expected one of oblique, overhead, got 'sideways'"):
+        DatasetConfig(view="sideways")
 
 
 def test_bundle_from_the_known_camera_projects_like_the_phantom() -> None:
@@ -133,6 +136,30 @@ def test_generate_records_sessions_manifest_and_environment_files(tmp_path) -> N
     assert params["phantom.width"] == "128"
 
 
+def test_the_oblique_view_and_the_inclusion_reach_the_sessions_bundle_and_mask(tmp_path) -> None:
+    from sim.phantom import Phantom, PhantomConfig
+
+    spec = SessionSpec(name="inclusion_natural", environment="inclusion", role="modes", protocol="natural_motion",
+                       experiment="natural_motion", variant="pumping", overrides=("protocol.lead_in_s=0.5",), seed=3)  # fmt: skip
+    cfg = DatasetConfig(image_hw=(96, 128), environments=("inclusion",), view="oblique", realism="clean")
+    result = generate_dataset(tmp_path, cfg, specs=[spec], log=lambda _: None)
+    assert result.ok
+    doc = json.loads(result.manifest.read_text())
+    env = doc["environments"]["inclusion"]
+    assert doc["camera_view"] == "oblique" and env["phantom"]["view"] == "oblique"
+    assert env["phantom"]["inclusion_mm"] == [10.0, 10.0, 12.0]
+    ph = Phantom(PhantomConfig(view="oblique", width=128, height=96), render=False)
+    rot, pos = ph.camera_pose_world()
+    ph.close()
+    bundle = CalibrationBundle.load(tmp_path / env["calibration"])
+    np.testing.assert_allclose(bundle.extrinsics.T_base_cam[:3, 3], pos, atol=1e-9)
+    np.testing.assert_allclose(bundle.extrinsics.T_base_cam[:3, :3], rot, atol=1e-9)
+    mask = cv2.imread(str(tmp_path / env["organ_mask"]), cv2.IMREAD_GRAYSCALE)
+    assert (mask > 0).mean() > 0.5  # the tissue fills most of an oblique frame
+    reader = SessionReader(tmp_path / doc["sessions"][0]["file"])
+    assert reader.metadata["parameters"]["phantom.view"] == "oblique"
+
+
 def _parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="rig")
     add_parser(parser.add_subparsers(dest="command"))
@@ -149,4 +176,10 @@ def test_cli_dry_run_lists_sessions_and_refuses_without_sim(tmp_path, capsys) ->
         args.func(args)
     with pytest.raises(SystemExit):
         _parse(["dataset", "--sim", "--out", str(tmp_path), "--image-size", "big"])
-    assert set(ENVIRONMENTS) == {"phantom", "exvivo"}
+    assert set(ENVIRONMENTS) == {"phantom", "exvivo", "inclusion"}
+    args = _parse(["dataset", "--sim", "--out", str(tmp_path), "--environments", "phantom,inclusion", "--dry-run"])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert {line.split("_")[0] for line in out} == {"phantom", "inclusion"}  # no ex-vivo session
+    with pytest.raises(SystemExit):
+        _parse(["dataset", "--sim", "--out", str(tmp_path), "--environments", "phantom,mars"])

@@ -6,7 +6,11 @@ flow → filtering → mask (:func:`surgemod.displacement.iter_displacements` on
 queue), then the ROI solve of every frame (method A is per frame). Each force is written back
 through the recorder as ``geometry_msgs/msg/Vector3Stamped`` (x = u right, y = v up, z = 0: no
 depth yet) stamped with the frame's capture time, so the file and the live view hold the same
-numbers ``surgemod estimate`` computes from the file afterwards.
+numbers ``surgemod estimate`` computes from the file afterwards. Every ``overlay_every``-th frame
+also gets its force texture drawn over it (``surgemod estimate --texture``'s picture: the per-pixel
+force magnitude as a colour map, cell arrows, the contact-force arrow at the ROI) as a JPEG
+``sensor_msgs/msg/CompressedImage`` on ``/surgemod/overlay/compressed``, recorded and live. Its colour scale is
+the largest per-frame 99th percentile seen so far, so colours compare across a session.
 
 In a simulated session the frame queue waits (nothing is lost, the estimate equals the offline one
 frame by frame); on a real bench a full queue drops the frame (counted), and since the flow is
@@ -27,9 +31,10 @@ import numpy as np
 from drivers.threads import join_started
 from rig.errors import UserError
 
-__all__ = ["FORCE_TOPIC", "LiveEstimate", "LiveTee"]
+__all__ = ["FORCE_TOPIC", "OVERLAY_TOPIC", "LiveEstimate", "LiveTee"]
 
 FORCE_TOPIC = "/surgemod/force"
+OVERLAY_TOPIC = "/surgemod/overlay/compressed"
 #: the live clip's length bound (its times are placeholders; the stamps come with the frames)
 MAX_FRAMES = 1_000_000
 _END = object()
@@ -43,10 +48,14 @@ class LiveEstimate:
     :param block_when_full: wait for the estimator instead of dropping frames (simulation).
     :param queue_frames: frames waiting for the estimator before new ones are dropped.
     :param camera_topic: whose frames to estimate on (``<camera>/color/compressed`` as offered).
+    :param overlay_every: draw the force-texture overlay on every n-th frame (10: 3 per second at
+        30 fps); 0: no overlay.
+    :param overlay_quality: JPEG quality of the overlay images.
     """
 
     def __init__(self, modes_path: str | Path, roi: str, *, block_when_full: bool = False,
-                 queue_frames: int = 64, camera_topic: str = "/camera/color/compressed"):  # fmt: skip
+                 queue_frames: int = 64, camera_topic: str = "/camera/color/compressed",
+                 overlay_every: int = 10, overlay_quality: int = 80):  # fmt: skip
         from surgemod.errors import EstimatorError
         from surgemod.masks import Roi
         from surgemod.modes import ModeBasis
@@ -67,6 +76,15 @@ class LiveEstimate:
         self.tool_mask = InstrumentMask()
         self.reference = reference_region(self.modes.mask, self.roi.pixels_in(self.modes.mask),
                                           min_px=self.config.robust.min_reference_px)  # fmt: skip
+        if overlay_every < 0 or not 1 <= overlay_quality <= 100:
+            raise UserError(f"live estimate: overlay every {overlay_every} frames at JPEG quality {overlay_quality}: "
+                            "expected every >= 0 and quality 1..100")  # fmt: skip
+        self.overlay_every = overlay_every if self.config.solve.method == "A" else 0  # A's texture is per frame
+        self.overlay_quality = overlay_quality
+        self._images: dict[int, np.ndarray] = {}
+        self._overlay_scale = 0.0
+        self._peak_norm = 0.0
+        self.overlays = 0
         self.camera_topic = camera_topic
         self._block = block_when_full
         self._frames: queue.Queue[Any] = queue.Queue(maxsize=queue_frames)
@@ -112,7 +130,7 @@ class LiveEstimate:
 
     def stats(self) -> dict[str, Any]:
         """Frames estimated and dropped, and the error that stopped the estimate, if any."""
-        return {"estimated": self.estimated, "dropped": self.dropped, "error": self.error}
+        return {"estimated": self.estimated, "dropped": self.dropped, "overlays": self.overlays, "error": self.error}
 
     # ------------------------------------------------------------------ estimator thread
     def _source(self, start: int, stop: int) -> Iterator[np.ndarray]:
@@ -121,6 +139,8 @@ class LiveEstimate:
             if item is _END:
                 return
             image, stamp, log_time = item
+            if self.overlay_every and len(self._stamps) % self.overlay_every == 0:
+                self._images[len(self._stamps)] = image
             self._stamps.append((stamp, log_time))
             yield image
 
@@ -129,19 +149,25 @@ class LiveEstimate:
         from surgemod.displacement import iter_displacements
         from surgemod.errors import EstimatorError, InputFileError
         from surgemod.solve import solve_contact_force
+        from surgemod.texture import TextureSolver
 
         h, w = self.modes.mask.shape
         clip = Clip(frames=self._source, t_ns=np.arange(MAX_FRAMES, dtype=np.int64), fps=float(self.modes.fps),
                     frame_hw=(int(h), int(w)), source="live camera")  # fmt: skip
         cfg = self.config
+        solver = TextureSolver(self.modes, fps=clip.fps, config=cfg.solve) if self.overlay_every else None
         try:
             for d in iter_displacements(clip, self.modes.mask, flow=cfg.flow, filtering=cfg.filtering,
                                         tool_mask=self.tool_mask, robust=cfg.robust, reference=self.reference):  # fmt: skip
                 x_roi = d.x[self.system.rows][None, :]
                 cf = solve_contact_force(x_roi, self.system, fps=clip.fps, config=cfg.solve)
                 stamp, log_time = self._stamps[d.index]
-                self._write(float(cf.u[0]), float(cf.v[0]), stamp, log_time, d.index)
+                u, v = float(cf.u[0]), float(cf.v[0])
+                self._write(u, v, stamp, log_time, d.index)
                 self.estimated += 1
+                image = self._images.pop(d.index, None)
+                if image is not None and solver is not None:
+                    self._write_overlay(image, solver.frame(d.x), (u, v), stamp, log_time, d.index)
         except InputFileError as exc:  # the session ended: fewer frames than the clip's bound
             if len(self._stamps) != self.estimated:
                 self.error = str(exc)
@@ -159,6 +185,43 @@ class LiveEstimate:
         to_host = rec.anchor.monotonic_ns - rec.anchor.utc_ns
         rec.write_raw(FORCE_TOPIC, "force", msg, t_host_ns=log_utc + to_host, t_capture_ns=stamp_utc + to_host,
                       seq=index)  # fmt: skip
+
+
+    def overlay_image(self, image: np.ndarray, texture: np.ndarray, contact_uv: tuple[float, float]) -> np.ndarray:
+        """The frame with its force texture (2N,) drawn over it, RGB; updates the running colour scales."""
+        import cv2
+
+        from surgemod.filtering import unmask
+        from surgemod.plots import overlay_frame
+
+        mask = self.modes.mask
+        tex = np.moveaxis(unmask(texture, self.modes.flat_idx, mask.shape), 0, -1)
+        mag = np.hypot(tex[..., 0], tex[..., 1])[mask]
+        if mag.size and np.isfinite(p99 := float(np.percentile(mag, 99))):
+            self._overlay_scale = max(self._overlay_scale, p99)
+        self._peak_norm = max(self._peak_norm, float(np.hypot(*contact_uv)))
+        if image.shape[:2] != mask.shape:
+            image = cv2.resize(image, (mask.shape[1], mask.shape[0]), interpolation=cv2.INTER_AREA)
+        return overlay_frame(image, tex, mask, scale=self._overlay_scale or 1.0, contact_uv=contact_uv,
+                             contact_xy=self.roi.centre_xy,
+                             contact_scale=0.25 * min(mask.shape) / self._peak_norm if self._peak_norm > 0 else 1.0)  # fmt: skip
+
+    def _write_overlay(self, image: np.ndarray, texture: np.ndarray, contact_uv: tuple[float, float],
+                       stamp_utc: int, log_utc: int, index: int) -> None:  # fmt: skip
+        import cv2
+
+        from rig.record import messages as msgs
+
+        rgb = self.overlay_image(image, texture, contact_uv)
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, self.overlay_quality])
+        if not ok:
+            return
+        rec = self._rec
+        msg = {"header": msgs.header(stamp_utc, "camera"), "format": "jpeg", "data": buf.tobytes()}
+        to_host = rec.anchor.monotonic_ns - rec.anchor.utc_ns
+        rec.write_raw(OVERLAY_TOPIC, "color/compressed", msg, t_host_ns=log_utc + to_host,
+                      t_capture_ns=stamp_utc + to_host, seq=index)  # fmt: skip
+        self.overlays += 1
 
 
 class LiveTee:

@@ -290,7 +290,7 @@ def test_rig_live_layout_prints_a_foxglove_layout_for_the_recorded_topics(capsys
     path = Path(capsys.readouterr().out.strip())
     layout = json.loads(path.read_text())
     text = json.dumps(layout["configById"])
-    for topic in ("/camera/color/compressed", "/ft/wrench", "/surgemod/force", "/regulator/pressure",
+    for topic in ("/camera/color/compressed", "/ft/wrench", "/surgemod/force", "/surgemod/overlay/compressed", "/regulator/pressure",
                   "/arm/state", "/session/events"):  # fmt: skip
         assert topic in text, topic
     assert {p.split("!")[0] for p in layout["configById"]} >= {"Image", "Plot", "3D", "StateTransitions"}

@@ -37,7 +37,7 @@ def _synthetic_modes(path, *, k: int = 6):
 @pytest.mark.slow
 def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
     from rig.live import LiveConfig, LiveServer
-    from rig.live.estimate import FORCE_TOPIC, LiveEstimate, LiveTee
+    from rig.live.estimate import FORCE_TOPIC, OVERLAY_TOPIC, LiveEstimate, LiveTee
     from rig.record.sim_session import PokeSessionConfig, run_poke_session
     from sim.phantom import PhantomConfig
     from surgemod.cli import main as surgemod_main
@@ -58,10 +58,21 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
         live = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.vector.x, m.vector.y, m.header.frame_id)
                 for _, _, _, m in reader.iter_decoded_messages(topics=[FORCE_TOPIC])]  # fmt: skip
         f.seek(0)
+        overlays = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.format, bytes(m.data))
+                    for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                        topics=[OVERLAY_TOPIC])]  # fmt: skip
+        f.seek(0)
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     stats = json.loads(meta["recorder_stats"]["live"])
-    assert stats["estimate"] == {"estimated": len(live), "dropped": 0, "error": ""}
+    assert stats["estimate"] == {"estimated": len(live), "dropped": 0, "overlays": 7, "error": ""}
     assert server.published[FORCE_TOPIC] == len(live)  # recorded and served live
+    # the force-texture overlay: every 10th frame (0, 10, ..., 60), stamped like its frame, a JPEG of the frame size
+    assert server.published[OVERLAY_TOPIC] == len(overlays) == 7
+    assert [t for t, *_ in overlays] == [t for t, *_ in live][::10] and {f for _, f, _ in overlays} == {"jpeg"}
+    import cv2
+
+    last = cv2.imdecode(np.frombuffer(overlays[-1][2], np.uint8), cv2.IMREAD_COLOR)
+    assert last.shape == (*HW, 3) and last[30:90, 40:120].std() > 5  # the texture's colours inside the mask
 
     csv = tmp_path / "forces.csv"
     assert (

@@ -70,16 +70,17 @@ class WetHighlights:
         keep = spec > 1e-3
         if not keep.any():
             return image
-        x, y = np.rint(px[keep]).astype(int).T
+        x, y = np.rint(px[keep]).astype(np.int64).T
         inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-        acc = np.zeros((h, w), np.float32)
-        hits = np.zeros((h, w), np.float32)
-        np.add.at(acc, (y[inside], x[inside]), spec[keep][inside].astype(np.float32))
-        np.add.at(hits, (y[inside], x[inside]), 1.0)
+        idx = y[inside] * w + x[inside]
+        acc = np.bincount(idx, weights=spec[keep][inside], minlength=h * w).reshape(h, w).astype(np.float32)
+        hits = np.bincount(idx, minlength=h * w).reshape(h, w).astype(np.float32)
         acc = cv2.GaussianBlur(acc, (0, 0), 1.0)
         hits = cv2.GaussianBlur(hits, (0, 0), 1.0)
         glint = np.where(hits > 1e-3, acc / np.maximum(hits, 1e-3), 0.0)
-        lo, hi = image.min(axis=2).astype(np.int16), image.max(axis=2).astype(np.int16)
-        tissue = (hi - lo > 25) & (hi > 40)  # coloured pixels: the slab, not the grey tool or black background
-        add = (glint * tissue * (255.0 * self.strength)).astype(np.float32)[..., None]
-        return np.clip(image.astype(np.float32) + add, 0, 255).astype(np.uint8)
+        r, g, b = image[..., 0], image[..., 1], image[..., 2]
+        hi = np.maximum(np.maximum(r, g), b)
+        tissue = (cv2.subtract(hi, np.minimum(np.minimum(r, g), b)) > 25) & (hi > 40)  # coloured: the slab,
+        # not the grey tool or the black background
+        add = np.clip(glint * tissue * (255.0 * self.strength), 0, 255).astype(np.uint8)  # floor, as the sum would
+        return cv2.add(image, cv2.merge([add, add, add]))  # saturating: clip(image + add, 0, 255)

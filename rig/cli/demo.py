@@ -53,11 +53,13 @@ def demo_plan(*, seconds: float = 6.0, seed: int = 0) -> list[SessionSpec]:
     return specs
 
 
-def run_demo(out_dir: Path, *, seconds: float = 6.0, quiet: bool = False) -> int:
+def run_demo(out_dir: Path, *, seconds: float = 6.0, quiet: bool = False, workers: int | None = None) -> int:
     """Record the demo set into ``out_dir`` (first poke: ``demo.mcap``), evaluate it, print the scores.
 
     :param seconds: length of each natural-motion baseline (the modal clip), sim seconds (>= 2).
+    :param workers: local worker processes for recording and scoring (None: one per core; 1: this process).
     """
+    from rig.execution import ExecutionConfig
     from surgemod.evaluation.evaluate import evaluate_dataset
     from surgemod.evaluation.report import overall_table, paper_comparison, render_markdown
 
@@ -67,8 +69,9 @@ def run_demo(out_dir: Path, *, seconds: float = 6.0, quiet: bool = False) -> int
     specs = demo_plan(seconds=max(2.0, seconds))
     print(f"recording {len(specs)} simulated sessions (natural motion {max(2.0, seconds):g} s per environment, "
           f"then pokes) → {out_dir}", file=sys.stderr)  # fmt: skip
+    execution = ExecutionConfig(workers=workers, progress=False)
     data = generate_dataset(out_dir, DatasetConfig(size="small", natural_s=max(2.0, seconds)), specs=specs, flat=True,
-                            overwrite=True, log=say)  # fmt: skip
+                            overwrite=True, log=say, execution=execution)  # fmt: skip
     print(inspect_session(out_dir / "demo.mcap").to_text())
     sim = sum(s["session_s"] for s in data.sessions)
     print(f"recorded {len(data.sessions)} sessions: {sim:.0f} s simulated in {data.wall_s:.0f} s wall")
@@ -76,7 +79,7 @@ def run_demo(out_dir: Path, *, seconds: float = 6.0, quiet: bool = False) -> int
         "estimating: modes from each natural-motion session, contact force near each poke, scores ...",
         file=sys.stderr,
     )
-    ev = evaluate_dataset(out_dir, out_dir / "report", log=say)
+    ev = evaluate_dataset(out_dir, out_dir / "report", log=say, execution=execution)
     overall = overall_table(ev.scores)
     print()
     print(render_markdown(overall, "Scores (paper layout: Complete / Phantom / Ex-Vivo)"))

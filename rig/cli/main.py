@@ -133,7 +133,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from rig.cli.demo import run_demo
 
-    return run_demo(Path(args.out), seconds=args.seconds, quiet=args.quiet)
+    return run_demo(Path(args.out), seconds=args.seconds, quiet=args.quiet, workers=args.workers)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -155,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=6.0,
                    help="natural-motion baseline length per environment, sim seconds (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no per-session progress lines")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="local worker processes recording and scoring the sessions; 1 runs in this process "
+                        "(default: one per core)")  # fmt: skip
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("record", help="record a session to an MCAP file",

@@ -15,6 +15,7 @@ margin ≥ 0.15 per cell, u and v ≥ 0.65 on shear, controls ≤ 0.10, clean �
 
 Run:  .venv/bin/python bench/bench_realism.py --out realism_bench                 (small: ≈ 12 min)
       .venv/bin/python bench/bench_realism.py --size paper --seeds 0 1 2 --out realism_bench --variants full
+      .venv/bin/python bench/bench_realism.py --view oblique --environments phantom exvivo inclusion --out realism_bench
 """
 
 from __future__ import annotations
@@ -79,9 +80,12 @@ def run(args: argparse.Namespace) -> dict[tuple[str, str], list[dict[str, Any]]]
 
     exe = ExecutionConfig(workers=args.workers, progress=False)
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    scene = ("" if args.view == "overhead" else f"_{args.view}") + (
+        "" if tuple(args.environments) == ("phantom", "exvivo") else "_" + "-".join(args.environments)
+    )
     for seed in args.seeds:
         for realism in args.realism:
-            data = args.out / f"{args.size}_{realism}_seed{seed}"
+            data = args.out / f"{args.size}_{realism}{scene}_seed{seed}"
             doc = read_manifest(Storage.at(data)) if (data / "manifest.json").is_file() else None
             if args.collect:  # only what earlier runs left: their reports
                 for name in args.variants:
@@ -89,10 +93,12 @@ def run(args: argparse.Namespace) -> dict[tuple[str, str], list[dict[str, Any]]]
                     if tables.is_file():
                         results.setdefault((realism, name), []).append(summary(json.loads(tables.read_text())))
                 continue
-            if not (doc and doc.get("complete") and doc.get("camera_realism") == realism):
+            same = doc and doc.get("camera_realism") == realism and doc.get("camera_view", "overhead") == args.view
+            if not (same and doc.get("complete")):
                 t0 = time.perf_counter()
-                generate_dataset(data, DatasetConfig(size=args.size, seed=seed, realism=realism), overwrite=True,
-                                 execution=exe, log=lambda _s: None)  # fmt: skip
+                cfg = DatasetConfig(size=args.size, seed=seed, realism=realism, view=args.view,
+                                    environments=tuple(args.environments))  # fmt: skip
+                generate_dataset(data, cfg, overwrite=True, execution=exe, log=lambda _s: None)
                 print(f"# {data.name}: recorded in {time.perf_counter() - t0:.0f} s", flush=True)
             for name in args.variants:
                 off = VARIANTS[name]
@@ -135,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--realism", nargs="+", choices=["clean", "realistic"], default=["clean", "realistic"])
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), metavar="VARIANT",
                    help=f"evaluation variants (default all: {', '.join(VARIANTS)})")  # fmt: skip
+    p.add_argument("--view", choices=["overhead", "oblique"], default="overhead", help="camera view (default overhead)")
+    p.add_argument("--environments", nargs="+", choices=["phantom", "exvivo", "inclusion"],
+                   default=["phantom", "exvivo"], help="environments to record (default: the paper's two)")  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="Dask workers (default 2; 1 = this process)")
     p.add_argument("--collect", action="store_true", help="run nothing: tabulate the reports earlier runs left")
     p.add_argument("--out", type=Path, default=Path("realism_bench"), help="working directory (datasets are reused)")

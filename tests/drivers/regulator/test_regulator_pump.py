@@ -121,9 +121,9 @@ def test_short_square_wave_edges_and_spectrum(profile: str, transport: str) -> N
 
 @pytest.mark.slow
 @pytest.mark.subprocess
-@pytest.mark.parametrize("profile", PROFILES)
-@pytest.mark.parametrize("transport", ["tcp", "rtu"])
+@pytest.mark.parametrize(("transport", "profile"), [("tcp", PROFILES[0]), ("rtu", PROFILES[-1])])
 def test_10s_square_wave_edges_within_5ms_and_spectrum_peaks_at_2hz(profile: str, transport: str) -> None:
+    """Sustained timing, once per transport (every profile × transport runs the 2 s wave above)."""
     report, samples = pump_square_timed(profile, transport, seconds=10.0)
     offsets = check_square_run(report, samples, 10.0, peak_tolerance_hz=0.05)
     assert len(offsets) == 40

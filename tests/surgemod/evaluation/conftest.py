@@ -1,7 +1,8 @@
 """Fixtures shared by the evaluation tests: one small simulated dataset and its serial evaluation.
 
 Session-scoped: recording and scoring it take tens of seconds, so every module that needs them
-(the serial evaluation tests and the Dask ones) shares one copy.
+(the serial evaluation tests and the Dask ones) shares one copy. It is recorded on two local workers
+(the files do not depend on the worker count: tests/rig/dataset/test_dataset_dask.py).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import pytest
 def phantom_dataset(tmp_path_factory):
     """A natural-motion baseline, a static and a pumped poke session and a no-contact control (320×240)."""
     from rig.dataset import DatasetConfig, SessionSpec, generate_dataset
+    from rig.execution import ExecutionConfig
 
     short = ("protocol.lead_in_s=1.2", "protocol.rest_s=0.8", "defaults={}")
     specs = [
@@ -31,7 +33,7 @@ def phantom_dataset(tmp_path_factory):
     ]  # fmt: skip
     root = tmp_path_factory.mktemp("dataset")
     generate_dataset(root, DatasetConfig(size="small", natural_s=3.5, environments=("phantom",)), specs=specs,
-                     log=lambda line: None)  # fmt: skip
+                     log=lambda line: None, execution=ExecutionConfig(workers=2, progress=False))  # fmt: skip
     return root
 
 

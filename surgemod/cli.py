@@ -151,9 +151,11 @@ def _filter_config(a: argparse.Namespace):
     return FilterConfig(sigma_px=a.sigma_px)
 
 
-def _tool_mask(a: argparse.Namespace):
+def _tool_mask(a: argparse.Namespace, clip=None):
+    """The tool mask the options ask for; by default appearance, plus the arm pose when the session has one."""
     from surgemod.flow import ColourToolMask, VideoToolMask
     from surgemod.robust import InstrumentMask
+    from surgemod.tool_pose import session_pose_tool_mask
 
     if a.tool_mask_video is not None:
         return VideoToolMask(a.tool_mask_video)
@@ -164,7 +166,10 @@ def _tool_mask(a: argparse.Namespace):
         except (ValueError, AssertionError):
             raise ConfigError("--tool-colour", a.tool_colour, "R,G,B:R,G,B with integers 0..255") from None
         return ColourToolMask(lo_rgb=lo, hi_rgb=hi)  # type: ignore[arg-type]
-    return None if a.no_tool_detect else InstrumentMask()
+    if a.no_tool_detect:
+        return None
+    pose = None if clip is None else session_pose_tool_mask(a.input, clip.t_ns, also=InstrumentMask())
+    return pose or InstrumentMask()
 
 
 def _load_input(a: argparse.Namespace, *, auto_phase: str | None = None):
@@ -232,7 +237,7 @@ def _modes_run(a: argparse.Namespace) -> int:
     clip = _load_input(a, auto_phase="natural")
     mask = parse_mask_arg(a.mask, clip.frame_hw, what="organ mask")
     check_clip_length(clip.n_frames, a.k)
-    modes = compute_modes(clip, mask, config=cfg, tool_mask=_tool_mask(a), progress=not a.quiet)
+    modes = compute_modes(clip, mask, config=cfg, tool_mask=_tool_mask(a, clip), progress=not a.quiet)
     modes.save(a.out)
     if a.spectrum_png:
         from surgemod.plots import plot_spectrum
@@ -304,7 +309,7 @@ def _estimate_run(a: argparse.Namespace) -> int:
     modes = ModeBasis.load(a.modes)
     roi = Roi.parse(a.roi)
     clip = _load_input(a)
-    result = estimate_forces(clip, modes, roi, config=cfg, tool_mask=_tool_mask(a), progress=not a.quiet)
+    result = estimate_forces(clip, modes, roi, config=cfg, tool_mask=_tool_mask(a, clip), progress=not a.quiet)
     result.write_csv(a.out)
     if a.plot:
         from surgemod.plots import plot_force_comparison
@@ -346,7 +351,7 @@ def _texture_run(a: argparse.Namespace) -> int:
         a.out,
         roi=roi,
         config=cfg,
-        tool_mask=_tool_mask(a),
+        tool_mask=_tool_mask(a, clip),
         grid_px=a.grid_px,
         progress=not a.quiet,
     )

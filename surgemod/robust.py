@@ -190,7 +190,9 @@ def add_robust_arguments(p: Any, *, tool: bool = False) -> None:
                    help="trust the flow under specular highlights (bright, colourless pixels)")  # fmt: skip
     if tool:
         g.add_argument("--no-tool-detect", action="store_true",
-                       help="without --tool-mask-video or --tool-colour, do not look for grey instruments")  # fmt: skip
+                       help="without --tool-mask-video or --tool-colour, do not look for instruments (by default: "
+                            "grey shafts by appearance, and the tool's capsule at the recorded arm pose when the "
+                            "session carries a calibration bundle)")  # fmt: skip
 
 
 def robust_from_args(a: Any) -> RobustConfig:

@@ -18,13 +18,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from surgemod.errors import InputFileError
 from surgemod.evaluation.metrics import resample_to_frames
 from surgemod.session import read_topics
+from surgemod.tool_pose import CameraModel, ToolGeometry, draw_tool_masks, pose_rotations
 
 __all__ = [
     "CameraModel",
@@ -34,67 +33,6 @@ __all__ = [
     "sensor_image_force",
     "tool_masks",
 ]
-
-
-@dataclass(frozen=True, kw_only=True)
-class ToolGeometry:
-    """The tool as a capsule in the flange (tool) frame.
-
-    :param radius_m: capsule radius. :param segment_tool_m: the axis end points, (2, 3), m.
-    :param tip_tool_m: the tip apex (the contact point when pushing), (3,), m.
-    """
-
-    radius_m: float = 0.005
-    segment_tool_m: tuple[tuple[float, float, float], tuple[float, float, float]] = (
-        (0.0, 0.0, 0.0),
-        (0.0, 0.0, -0.150),
-    )
-    tip_tool_m: tuple[float, float, float] = (0.0, 0.0, -0.155)
-
-    def __post_init__(self) -> None:
-        if not self.radius_m > 0:
-            raise ValueError(f"ToolGeometry.radius_m must be > 0 m, got {self.radius_m!r}")
-
-    @classmethod
-    def from_dict(cls, data: dict) -> ToolGeometry:
-        """From a dataset manifest's ``tool`` entry (keys radius_m, segment_tool_m, tip_tool_m)."""
-        seg = tuple(tuple(float(v) for v in p) for p in data["segment_tool_m"])
-        return cls(radius_m=float(data["radius_m"]), segment_tool_m=seg, tip_tool_m=tuple(data["tip_tool_m"]))  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class CameraModel:
-    """Pinhole camera from a calibration bundle: K (3, 3) px, distortion, T_base_cam (4, 4) m."""
-
-    camera_matrix: np.ndarray
-    dist_coeffs: np.ndarray
-    T_base_cam: np.ndarray
-    image_size: tuple[int, int]
-
-    @classmethod
-    def from_bundle(cls, bundle) -> CameraModel:
-        """From a :class:`calibration.bundle.CalibrationBundle` with intrinsics and extrinsics."""
-        if bundle.intrinsics is None or bundle.extrinsics is None:
-            raise InputFileError("calibration bundle", "needs the intrinsics and extrinsics sections")
-        i = bundle.intrinsics
-        return cls(camera_matrix=np.asarray(i.camera_matrix, float), dist_coeffs=np.asarray(i.dist_coeffs, float),
-                   T_base_cam=np.asarray(bundle.extrinsics.T_base_cam, float), image_size=tuple(i.image_size))  # fmt: skip
-
-    def to_camera(self, points_base_m: np.ndarray) -> np.ndarray:
-        """Base-frame points (N, 3) m → OpenCV camera frame (N, 3) m."""
-        t = np.linalg.inv(self.T_base_cam)
-        return np.atleast_2d(points_base_m) @ t[:3, :3].T + t[:3, 3]
-
-    def project(self, points_base_m: np.ndarray) -> np.ndarray:
-        """Base-frame points (N, 3) m → pixels (N, 2) (OpenCV convention, v down); points behind → NaN."""
-        cam = self.to_camera(points_base_m)
-        out = np.full((len(cam), 2), np.nan)
-        front = cam[:, 2] > 1e-3
-        if front.any():
-            uv, _ = cv2.projectPoints(cam[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                      self.camera_matrix, self.dist_coeffs)  # fmt: skip
-            out[front] = uv.reshape(-1, 2)
-        return out
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -155,11 +93,6 @@ def read_streams(path: str | Path) -> SessionStreams:
                           pressure_bar=pr[:, 1])  # fmt: skip
 
 
-def _rotations(poses: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) base←tool rotations of (T, 6) poses (extrinsic XYZ degrees, as the arm reports them)."""
-    return Rotation.from_euler("xyz", poses[:, 3:6], degrees=True).as_matrix()
-
-
 def sensor_image_force(
     streams: SessionStreams,
     t_frames_ns: np.ndarray,
@@ -178,7 +111,7 @@ def sensor_image_force(
     ok = np.all(np.isfinite(f), axis=1)
     out = np.full((len(f), 2), np.nan)
     if ok.any():
-        rot = _rotations(streams.poses_at(np.asarray(t_frames_ns)[ok]))
+        rot = pose_rotations(streams.poses_at(np.asarray(t_frames_ns)[ok]))
         out[ok] = project_forces(
             bundle, f[ok], R_base_tool=rot, contact_base_m=np.asarray(contact_base_m, float)
         ).uv
@@ -194,34 +127,5 @@ def tool_masks(
     hw: tuple[int, int],
     min_depth_m: float = 0.01,
 ) -> np.ndarray:
-    """Pixels covered by the tool in each frame, (T, H, W) bool: discs of the projected radius along the axis."""
-    h, w = hw
-    poses = streams.poses_at(t_frames_ns)
-    rots = _rotations(poses)
-    a, b = (np.asarray(p, float) for p in geometry.segment_tool_m)
-    length = float(np.linalg.norm(b - a))
-    fpx = float(camera.camera_matrix[0, 0])
-    n = max(
-        8, int(np.ceil(length / (0.4 * geometry.radius_m))) + 1
-    )  # spacing < radius: a continuous swept shape
-    s = np.linspace(0.0, 1.0, n)[:, None]
-    axis_tool = a[None, :] + s * (b - a)[None, :]
-    t_cam = np.linalg.inv(camera.T_base_cam)
-    out = np.zeros((len(poses), h, w), bool)
-    img = np.zeros((h, w), np.uint8)
-    for i in range(len(poses)):
-        pts = axis_tool @ rots[i].T + poses[i, :3] / 1000.0
-        cam = pts @ t_cam[:3, :3].T + t_cam[:3, 3]
-        front = cam[:, 2] > min_depth_m
-        if not front.any():
-            continue
-        uv, _ = cv2.projectPoints(cam[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                  camera.camera_matrix, camera.dist_coeffs)  # fmt: skip
-        uv = uv.reshape(-1, 2)
-        rad = fpx * geometry.radius_m / cam[front, 2]
-        img[:] = 0
-        keep = (uv[:, 0] > -rad) & (uv[:, 0] < w + rad) & (uv[:, 1] > -rad) & (uv[:, 1] < h + rad)
-        for (u, v), r in zip(uv[keep], rad[keep], strict=True):
-            cv2.circle(img, (int(round(u * 8)), int(round(v * 8))), int(round(r * 8)), 1, -1, cv2.LINE_8, 3)
-        out[i] = img > 0
-    return out
+    """Pixels covered by the tool in each frame, (T, H, W) bool (:func:`surgemod.tool_pose.draw_tool_masks`)."""
+    return draw_tool_masks(streams.poses_at(t_frames_ns), camera, geometry, hw=hw, min_depth_m=min_depth_m)

@@ -287,3 +287,31 @@ def test_cli_evaluate_without_a_dataset_is_one_line_exit_2(tmp_path, capsys) -> 
     assert cli.main(["evaluate", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "manifest" in err[0]
+
+
+def test_a_session_with_a_calibration_gets_its_tool_mask_from_the_arm_pose(phantom_dataset) -> None:
+    """`surgemod estimate` on a session carrying a calibration bundle and /arm/state masks the tool's capsule."""
+    import argparse
+
+    from surgemod.cli import _tool_mask
+    from surgemod.clip import load_clip
+    from surgemod.robust import InstrumentMask
+    from surgemod.tool_pose import PoseToolMask, session_pose_tool_mask
+
+    path = phantom_dataset / "phantom" / "phantom_01_force_scale_static.mcap"
+    if not path.is_file():  # a flat dataset folder
+        path = phantom_dataset / "phantom_01_force_scale_static.mcap"
+    clip = load_clip(path)
+    args = argparse.Namespace(input=str(path), tool_mask_video=None, tool_colour=None, no_tool_detect=False)
+    mask = _tool_mask(args, clip)
+    assert isinstance(mask, PoseToolMask) and isinstance(mask.also, InstrumentMask)
+    pose_only = session_pose_tool_mask(path, clip.t_ns)
+    appearance = InstrumentMask(dilate_px=0)
+    for i in (0, clip.n_frames // 2, clip.n_frames - 1):
+        frame = next(iter(clip.slice(i, i + 1).iter_frames()))
+        p, a = pose_only(i, frame), appearance(i, frame)
+        assert (p & a).sum() >= 0.9 * a.sum() > 0  # the grey shaft seen is inside the drawn capsule
+        assert (p & a).sum() / (p | a).sum() >= 0.75
+        assert np.array_equal(mask(i, frame), p | InstrumentMask()(i, frame))
+    video = argparse.Namespace(input="clip.mp4", tool_mask_video=None, tool_colour=None, no_tool_detect=False)
+    assert type(_tool_mask(video, clip)) is InstrumentMask  # plain video: appearance only

@@ -231,7 +231,7 @@ def open_engine(
             stack.enter_context(dask.config.set(WORKER_CONFIG))
             cluster = stack.enter_context(LocalCluster(n_workers=cfg.n_local_workers, threads_per_worker=1,
                                                        processes=True, silence_logs=logging.ERROR,
-                                                       dashboard_address=":0" if _has_bokeh() else None))  # fmt: skip
+                                                       dashboard_address=":0"))  # a free port: never 8787's warning  # fmt: skip
             client = stack.enter_context(Client(cluster))
             mode = "local"
         if mode != "local":
@@ -241,14 +241,6 @@ def open_engine(
                 raise SchedulerUnreachableError(client.scheduler.address, f"no worker joined within "
                                                                          f"{cfg.wait_workers_s:g} s") from exc  # fmt: skip
         yield Engine(cfg, client=client, mode=mode, log=log)
-
-
-def _has_bokeh() -> bool:
-    try:
-        import bokeh  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 @contextlib.contextmanager

@@ -260,6 +260,38 @@ def _baseline_md(table: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def baseline_cells(scores: Sequence[Any]) -> list[dict[str, Any]]:
+    """CC of the norm beside the naive baseline in every environment × condition cell, with the margin.
+
+    One row per cell: environment, variant, force type, the estimate's and the baseline's summaries over
+    the clips both were scored on, ``margin`` (difference of the means) and ``wins`` (clips where the
+    estimate's CC is the higher).
+    """
+    rows = []
+    for env in sorted({s.environment for s in scores}, key=lambda e: (list(ENV_LABELS).index(e) if e in ENV_LABELS else 99, e)):
+        for variant, force in CONDITIONS:
+            both = [s for s in scores if (s.environment, s.variant, s.force_type) == (env, variant, force)
+                    and getattr(s, "baseline", None)]  # fmt: skip
+            if not both:
+                continue
+            est, naive = summarise([s.metrics["norm"]["ncc"] for s in both]), summarise([s.baseline["norm"]["ncc"] for s in both])
+            rows.append({"environment": env, "variant": variant, "force_type": force, "estimate": est, "baseline": naive,
+                         "margin": round(float(est["mean"]) - float(naive["mean"]), 6),
+                         "wins": int(sum(s.metrics["norm"]["ncc"] > s.baseline["norm"]["ncc"] for s in both))})  # fmt: skip
+    return rows
+
+
+def _baseline_cells_md(rows: list[dict[str, Any]]) -> str:
+    lines = ["| Environment | Condition | Clips | CC norm, estimate | CC norm, baseline | margin | wins |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        e, b = r["estimate"], r["baseline"]
+        lines.append(f"| {ENV_LABELS.get(r['environment'], r['environment'])} | {r['variant'].title()} {r['force_type'].title()} | "
+                     f"{e['n']} | {_fmt(e['mean'])} ± {_fmt(e['std'])} | {_fmt(b['mean'])} ± {_fmt(b['std'])} | "
+                     f"{r['margin']:+.3f} | {r['wins']}/{e['n']} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 def _left_out_md(scores: Sequence[Any], fraction: float) -> str:
     """Markdown: how many clips each of u and v leaves out, why, and which."""
     gone = left_out(scores, fraction)
@@ -315,6 +347,7 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         "controls": [asdict(c) for c in ev.controls],
         "left_out": left_out(scores, frac),
         "baseline": baseline_table(scores, frac),
+        "baseline_cells": baseline_cells(scores),
         "modes": {e: {"k": int(m.n_modes), "freqs_hz": [round(float(f), 6) for f in m.freqs_hz]} for e, m in ev.modes.items()},
         "paper_cc": PAPER_CC,
         "skipped": list(ev.skipped),
@@ -335,6 +368,7 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         md += ["", render_markdown(t, f"{ENV_LABELS.get(e, e)}: Static / Pumping × Normal / Shear")]
     md += ["", "### CC beside the paper", "", paper_comparison(overall), "",
            "### CC beside the naive baseline (mean flow in the ROI)", "", _baseline_md(doc["baseline"]), "",
+           "In every environment × condition cell:", "", _baseline_cells_md(doc["baseline_cells"]), "",
            "### u and v: clips left out", "",
            _left_out_md(scores, frac), "", "### No-contact control", "",
            _controls_md(ev.controls), "", "### Clips", "", _clip_rows(scores)]  # fmt: skip

@@ -248,6 +248,13 @@ def test_the_naive_baseline_is_scored_beside_the_estimate(evaluation) -> None:
     assert cell["baseline"]["mean"] == pytest.approx(np.mean([s.baseline["norm"]["ncc"] for s in evaluation.scores]), abs=1e-6)
     assert 0 <= cell["wins"] <= len(evaluation.scores)
     assert "CC beside the naive baseline" in (evaluation.out_dir / "tables.md").read_text()
+    # and in every environment × condition cell, with the margin
+    cells = {(r["environment"], r["variant"], r["force_type"]): r for r in doc["baseline_cells"]}
+    assert set(cells) == {("phantom", "static", "normal"), ("phantom", "pumping", "normal")}
+    for (env, variant, force), row in cells.items():
+        (s,) = [s for s in evaluation.scores if (s.environment, s.variant, s.force_type) == (env, variant, force)]
+        assert row["margin"] == pytest.approx(s.metrics["norm"]["ncc"] - s.baseline["norm"]["ncc"], abs=1e-5)
+    assert "| Phantom | Static Normal | 1 |" in (evaluation.out_dir / "tables.md").read_text()
 
 
 @pytest.mark.slow

@@ -38,7 +38,8 @@ VARIANTS: dict[str, dict[str, bool]] = {
     "no global motion": {"global_motion": False},
     "no specular mask": {"specular": False},
     "no tool painting": {"paint_tool": False},
-    "all off": {"global_motion": False, "specular": False, "paint_tool": False},
+    "no low-pass": {"lowpass_hz": None},
+    "all off": {"global_motion": False, "specular": False, "paint_tool": False, "lowpass_hz": None},
 }
 
 

@@ -23,7 +23,7 @@ from surgemod.filtering import unmask
 from surgemod.flow import ToolMask
 from surgemod.masks import Roi
 from surgemod.modes import ModeBasis
-from surgemod.pipeline import EstimateConfig, ForceResult, estimate_forces
+from surgemod.pipeline import EstimateConfig, ForceResult, estimate_forces, smoothed_force
 from surgemod.plots import overlay_frame
 from surgemod.solve import roi_system, solve_contact_force
 from surgemod.texture import TextureSolver
@@ -91,11 +91,12 @@ def render_texture_video(
             x_roi[i] = d.x[system.rows]
     if contact is None and system is not None and x_roi is not None and roi is not None:
         cf = solve_contact_force(x_roi, system, fps=clip.fps, config=config.solve, backend=be)
+        u, v = smoothed_force(cf.u, cf.v, config.robust, clip.fps)  # as estimate_forces gives them
         contact = ForceResult(
             t_ns=clip.t_ns.copy(),
-            u=cf.u,
-            v=cf.v,
-            norm=cf.norm,
+            u=u,
+            v=v,
+            norm=np.hypot(u, v),
             method=cf.method,
             roi=roi,
             fps=clip.fps,

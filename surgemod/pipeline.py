@@ -27,7 +27,7 @@ from surgemod.filtering import FilterConfig
 from surgemod.flow import FlowConfig, ToolMask, check_raft_available
 from surgemod.masks import Roi, check_mask
 from surgemod.modes import ModeBasis, ModeConfig, StreamingModes, check_clip_length, modes_from_displacements
-from surgemod.robust import RobustConfig, reference_region
+from surgemod.robust import RobustConfig, force_lowpass, reference_region
 from surgemod.solve import SolveConfig, roi_system, solve_contact_force
 
 __all__ = [
@@ -309,11 +309,12 @@ def estimate_forces(
     cf = solve_contact_force(
         x_roi, system, fps=clip.fps, config=config.solve, q_full=q, backend=be, progress=progress
     )
+    u, v = smoothed_force(cf.u, cf.v, config.robust, clip.fps)
     return ForceResult(
         t_ns=clip.t_ns.copy(),
-        u=cf.u,
-        v=cf.v,
-        norm=cf.norm,
+        u=u,
+        v=v,
+        norm=np.hypot(u, v),
         method=cf.method,
         roi=roi,
         fps=clip.fps,
@@ -325,6 +326,15 @@ def estimate_forces(
         shift_px=shift,
         roi_reliable_fraction=roi_rel,
     )
+
+
+def smoothed_force(u: np.ndarray, v: np.ndarray, robust: RobustConfig, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) through the robust config's causal low-pass (:func:`surgemod.robust.force_lowpass`), or as they are."""
+    lowpass = force_lowpass(robust, fps)
+    if lowpass is None:
+        return u, v
+    uv = lowpass(np.stack([u, v], axis=1))
+    return uv[:, 0], uv[:, 1]
 
 
 def _roi_mean(x_roi: np.ndarray) -> np.ndarray:

@@ -148,6 +148,7 @@ class LiveEstimate:
         from surgemod.clip import Clip
         from surgemod.displacement import iter_displacements
         from surgemod.errors import EstimatorError, InputFileError
+        from surgemod.robust import force_lowpass
         from surgemod.solve import solve_contact_force
         from surgemod.texture import TextureSolver
 
@@ -156,6 +157,7 @@ class LiveEstimate:
                     frame_hw=(int(h), int(w)), source="live camera")  # fmt: skip
         cfg = self.config
         solver = TextureSolver(self.modes, fps=clip.fps, config=cfg.solve) if self.overlay_every else None
+        lowpass = force_lowpass(cfg.robust, clip.fps)  # the same causal filter as surgemod estimate, frame by frame
         try:
             for d in iter_displacements(clip, self.modes.mask, flow=cfg.flow, filtering=cfg.filtering,
                                         tool_mask=self.tool_mask, robust=cfg.robust, reference=self.reference):  # fmt: skip
@@ -163,6 +165,8 @@ class LiveEstimate:
                 cf = solve_contact_force(x_roi, self.system, fps=clip.fps, config=cfg.solve)
                 stamp, log_time = self._stamps[d.index]
                 u, v = float(cf.u[0]), float(cf.v[0])
+                if lowpass is not None:
+                    u, v = (float(c) for c in lowpass(np.array([[u, v]]))[0])
                 self._write(u, v, stamp, log_time, d.index)
                 self.estimated += 1
                 image = self._images.pop(d.index, None)

@@ -86,7 +86,9 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
     assert [t for t, *_ in live] == offline["t_ns"].tolist()  # stamped with each frame's capture time
     assert {fid for *_, fid in live} == {"camera"}
     scale = max(1e-12, float(np.max(np.abs(offline["u"]))), float(np.max(np.abs(offline["v"]))))
-    # the CSV keeps 9 significant digits: equal up to that
-    np.testing.assert_allclose([u for _, u, _, _ in live], offline["u"], rtol=1e-7, atol=1e-8 * scale)
-    np.testing.assert_allclose([v for _, _, v, _ in live], offline["v"], rtol=1e-7, atol=1e-8 * scale)
+    # equal to float32's resolution (the flow is float32): the CSV keeps 9 significant digits, and the force's
+    # low-pass is designed at each clip's frame rate, the modes' live and the session's measured over all its
+    # stamps offline, which differ by ~1e-5 and move the estimate by < 1e-7 of its scale
+    np.testing.assert_allclose([u for _, u, _, _ in live], offline["u"], rtol=1e-7, atol=2e-7 * scale)
+    np.testing.assert_allclose([v for _, _, v, _ in live], offline["v"], rtol=1e-7, atol=2e-7 * scale)
     assert np.abs(offline["u"]).max() + np.abs(offline["v"]).max() > 0  # not all zeros: the phantom moves

@@ -119,7 +119,8 @@ def overlay_frame(
     """Force-texture magnitude as a colour map over the frame, cell arrows, and the contact-force arrow.
 
     :param texture: ndarray, shape (H, W, 2): force texture (u right, v up).
-    :param scale: magnitude mapped to the top of the colour map (and to an arrow of grid_px).
+    :param scale: magnitude mapped to the top of the colour map (and to an arrow of grid_px; arrows are
+        capped at 1.5 grid_px).
     :returns: ndarray, shape (H, W, 3), uint8 RGB.
     """
     mag = np.hypot(texture[..., 0], texture[..., 1])
@@ -130,9 +131,13 @@ def overlay_frame(
     out[mask] = blend[mask]
     xs, ys, us, vs = _cell_means(texture, mask, grid_px)
     k = grid_px / (scale + 1e-300)
+    longest = 1.5 * grid_px  # a cell far above the scale (filled-in flow at the tool's edge) stays in its cell
     for x, y, u, v in zip(xs, ys, us, vs, strict=True):
+        du, dv = k * u, k * v
+        if (length := float(np.hypot(du, dv))) > longest:
+            du, dv = du * longest / length, dv * longest / length
         p0 = (int(x), int(y))
-        p1 = (int(round(x + k * u)), int(round(y - k * v)))  # v up -> image dy = −v
+        p1 = (int(round(x + du)), int(round(y - dv)))  # v up -> image dy = −v
         if p0 != p1:
             cv2.arrowedLine(out, p0, p1, (255, 255, 255), 1, cv2.LINE_AA, tipLength=0.3)
     if contact_uv is not None and contact_xy is not None:

@@ -111,6 +111,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"{result.path}  {result.status}  {result.session_s:.1f} s session in {result.wall_s:.1f} s wall"
         + (f"  pushes: {pushes}" if pushes else "")
     )
+    for pu in result.unsettled:
+        print(f"warning: trial {pu.trial}: the force never settled at {pu.target:g} N (it reached {pu.force_n:.2f} N "
+              "before the push timed out); the trial is in the file, but not at the force asked for", file=sys.stderr)  # fmt: skip
     if result.status == "tripped":
         print(f"safety trip: {result.trip}", file=sys.stderr)
         return EXIT_TRIPPED

@@ -42,6 +42,12 @@ class SessionResult:
     def ok(self) -> bool:
         return self.status == "completed"
 
+    @property
+    def unsettled(self) -> tuple[PushResult, ...]:
+        """Force pushes that never held their target within tolerance (the session went on; their data is
+        in the file, but it is not the force the protocol asked for)."""
+        return tuple(p for p in self.pushes if not p.settled)
+
 
 @dataclass(frozen=True, kw_only=True)
 class Progress:

@@ -385,3 +385,16 @@ def test_a_ctrl_c_before_a_worker_thread_starts_leaves_the_stop_path_working(par
     end()  # before drivers.threads.join_started: "cannot join thread before it is started"
     if part == "recorder writer":
         assert inspect_session(tmp_path / "s.mcap") is not None  # the file is finished and readable
+
+
+def test_a_force_push_that_never_settles_is_reported_naming_the_trial(tmp_path, fast_bench, capsys):
+    """The session goes on (its data is recorded), but the CLI says which trial missed its force."""
+    toml = tmp_path / "never_settles.toml"
+    toml.write_text('[protocol]\nname = "never_settles"\nlead_in_s = 0.2\nrest_s = 0.1\n[motion]\nhover_mm = 2.0\n'
+                    "[force_control]\nsettle_s = 1.0\ntimeout_s = 0.4\n"  # can never hold 1 s within 0.4 s
+                    "[[trials]]\nforce_n = 3.0\nlock_s = 0.2\n", encoding="utf-8")  # fmt: skip
+    assert cli_main(["run", str(toml), "--config", str(fast_bench), "--out", str(tmp_path), "--no-camera", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: trial 0: the force never settled at 3 N" in err and err.count("warning: trial") == 1
+    ok = run_protocol(parse_protocol(TINY, source="tiny.toml"), fast_bench, tmp_path / "ok", camera=False)
+    assert ok.unsettled == () and all(p.settled for p in ok.pushes)

@@ -99,3 +99,13 @@ def read_session(path: Path) -> SessionFile:
     out.pressure = np.array(pressure).reshape(-1, 2)
     out.setpoint = np.array(setpoint).reshape(-1, 2)
     return out
+
+
+def run_full_shipped(name: str, out: str) -> tuple[str, str, bool, list[bool]]:
+    """Run shipped protocol ``name`` at full length on the default bench, no camera (a process pool's task):
+    (name, session path, ok, each push settled)."""
+    from rig.protocol.run import run_protocol
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    result = run_protocol(name, None, Path(out), camera=False)
+    return name, str(result.path), result.ok, [p.settled for p in result.pushes]

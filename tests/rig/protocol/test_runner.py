@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from protocol_testkit import read_session, write_fast_bench
+from protocol_testkit import read_session, run_full_shipped, write_fast_bench
 
 from rig.bench_config import load_bench_config
 from rig.cli.run import main as cli_main
@@ -114,12 +114,19 @@ def test_shipped_protocol_runs_end_to_end_from_the_cli(tmp_path, fast_bench, nam
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", shipped_protocols())
-def test_full_shipped_protocol_on_the_default_bench(tmp_path, name):
-    result = run_protocol(name, None, tmp_path, camera=False)
-    assert result.ok
-    check_session_matches_protocol(result.path, load_protocol(name))
-    assert all(p.settled for p in result.pushes)
+def test_every_full_shipped_protocol_on_the_default_bench(tmp_path):
+    """Each shipped protocol at full length on the default bench, two at a time (one process per core)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    names = shipped_protocols()
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        results = list(pool.map(run_full_shipped, names, [str(tmp_path / n) for n in names]))
+    assert [r[0] for r in results] == names
+    for name, path, ok, settled in results:
+        assert ok, name
+        check_session_matches_protocol(path, load_protocol(name))
+        assert all(settled), name
 
 
 def test_protocol_bench_and_calibration_files_are_attached(tmp_path, fast_bench):

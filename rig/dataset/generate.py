@@ -113,7 +113,7 @@ def generate_dataset(
         _load(s)  # every override is checked before anything runs
     h, w = cfg.image_hw
     view = {} if cfg.view == "overhead" else {"view": cfg.view}  # overhead: PhantomConfig's own default
-    phantoms = {name: {**env.phantom, "width": w, "height": h, **view} for name, env in envs.items()}
+    phantoms = {name: {**view, **env.phantom, "width": w, "height": h} for name, env in envs.items()}  # a swept view wins
     folder = {name: "" if flat else name for name in envs}
     requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment], cfg.realism))
                 for s in plan}  # fmt: skip

@@ -164,6 +164,7 @@ class ForceResult:
         each frame's flow (zeros with ``robust.global_motion`` off).
     :param roi_reliable_fraction: ndarray, shape (T,): share of the ROI's pixels with reliable flow (the
         tool, highlights and failed flow are not: their displacement is filled in from around them).
+    :param lowpass_hz: cut-off of the causal low-pass u and v went through, Hz; None: unsmoothed.
     """
 
     t_ns: np.ndarray
@@ -180,6 +181,7 @@ class ForceResult:
     roi_mean: np.ndarray | None = None
     shift_px: np.ndarray | None = None
     roi_reliable_fraction: np.ndarray | None = None
+    lowpass_hz: float | None = None
 
     def warnings(self) -> list[str]:
         """What a user should know before trusting the force: a ROI the masks mostly hid."""
@@ -235,7 +237,9 @@ class ForceResult:
                 "norm": "sqrt(u^2 + v^2)",
                 "reliable_fraction": "share of organ-mask pixels with reliable flow",
             },
-            "note": "out-of-plane force is invisible to 2D flow",
+            "lowpass_hz": self.lowpass_hz,
+            "note": "out-of-plane force is invisible to 2D flow"
+            + ("" if self.lowpass_hz is None else f"; u and v passed a causal low-pass at {self.lowpass_hz:g} Hz"),
         }
 
 
@@ -325,6 +329,7 @@ def estimate_forces(
         roi_mean=_roi_mean(x_roi) + shift * [1.0, -1.0],  # the shift back in (v up): the flow as computed
         shift_px=shift,
         roi_reliable_fraction=roi_rel,
+        lowpass_hz=None if force_lowpass(config.robust, clip.fps) is None else config.robust.lowpass_hz,
     )
 
 

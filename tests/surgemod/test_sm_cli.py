@@ -84,6 +84,12 @@ def test_modes_estimate_texture_on_videos(files, small_lattice, capsys) -> None:
     np.testing.assert_allclose(frame["norm"].to_numpy(), out["norm"])
     side = json.loads((d / "f.json").read_text())
     assert side["method"] == "A" and side["roi"].startswith("box ") and "u right" in side["columns"]["u"]
+    assert side["lowpass_hz"] == 5.0 and "low-pass at 5 Hz" in side["note"]  # the default smoothing, said
+    rc, err = _run(["estimate", files["poke"], "--modes", d / "m.npz", "--roi", box, "--out", d / "raw.csv",
+                    "--no-lowpass", "--quiet"], capsys)  # fmt: skip
+    assert rc == 0 and json.loads((d / "raw.json").read_text())["lowpass_hz"] is None
+    raw = read_forces_csv(d / "raw.csv")
+    assert not np.allclose(raw["u"], out["u"]) and np.corrcoef(raw["norm"], out["norm"])[0, 1] > 0.9
     rc, err = _run(
         ["texture", files["poke"], "--modes", d / "m.npz", "--roi", box, "--out", d / "o.mp4", "--quiet"],
         capsys,

@@ -16,7 +16,11 @@ The steps for a poke session (see :mod:`surgemod.evaluation.evaluate` for the wh
    from its free motion, the paper's constraint force. ``pump_compensation="pressure"`` (default)
    learns it as a linear filter of the recorded chamber pressure, so it follows beats that vary and
    breathing; ``"template"`` folds the rest frames on the nominal pump period (exactly periodic
-   pumping only). The uncompensated scores are kept beside.
+   pumping only). The uncompensated scores are kept beside. The estimator's force low-pass
+   (:class:`surgemod.robust.ForceLowPass`) is applied after the compensation, which learns from the
+   unsmoothed frames: fitted to smoothed (coloured) noise, the 18-tap filter followed the noise of half
+   a control clip and raised the pumping controls' std by half. A static clip gets exactly what
+   ``surgemod estimate`` gives.
 5. **Signal** per component: the std of the projected sensor u and v over the norm's
    (:func:`signal_ratios`); the report scores u and v only where it reaches ``signal_fraction``
    (:mod:`surgemod.evaluation.report`).
@@ -31,7 +35,7 @@ The sign was lost in the modal inverse, see :mod:`surgemod.solve` (residual comp
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +62,7 @@ from surgemod.evaluation.segments import (
     session_clip,
 )
 from surgemod.masks import Roi
-from surgemod.pipeline import EstimateConfig, estimate_forces
+from surgemod.pipeline import EstimateConfig, estimate_forces, smoothed_force
 from surgemod.solve import SolveConfig
 
 __all__ = ["EvaluateConfig", "ClipScore", "ContactGroup", "ControlScore", "EnvContext", "groups", "pump_template",
@@ -129,14 +133,21 @@ class ControlScore:
 
 def _estimate(clip: Clip, env: EnvContext, streams: SessionStreams, box: tuple[int, int, int, int],
               cfg: EvaluateConfig) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Estimated contact force (T, 2) (u right, v up) in ``box``, and the ROI's mean flow (T, 2) px."""
+    """Estimated contact force (T, 2) (u right, v up) in ``box``, not yet low-passed (:func:`_smooth`), and the
+    ROI's mean flow (T, 2) px."""
     assert env.modes is not None
     flow_clip, tool = prepare(clip, env, streams, cfg)
     solve = SolveConfig(method=cfg.method, residual=cfg.residual)  # type: ignore[arg-type]
-    est = EstimateConfig(solve=solve, flow=cfg.flow, robust=cfg.robust)
+    est = EstimateConfig(solve=solve, flow=cfg.flow, robust=replace(cfg.robust, lowpass_hz=None))
     res = estimate_forces(flow_clip, env.modes, Roi(box=box), config=est, tool_mask=tool)
     assert res.roi_mean is not None
     return np.stack([res.u, res.v], axis=1), res.roi_mean
+
+
+def _smooth(uv: np.ndarray, cfg: EvaluateConfig, fps: float) -> np.ndarray:
+    """(T, 2) force through the estimator's low-pass (``cfg.robust``), as ``surgemod estimate`` would give it."""
+    u, v = smoothed_force(uv[:, 0], uv[:, 1], cfg.robust, fps)
+    return np.stack([u, v], axis=1)
 
 
 def _compensate(pred: np.ndarray, clip: Clip, spec: dict[str, Any], streams: SessionStreams,
@@ -226,9 +237,10 @@ def score_session(spec: dict[str, Any], env: EnvContext, root: Path, cfg: Evalua
     for j, (point, start, end) in enumerate(found):
         seg = segment(clip, start, end)
         box = roi_box(env, point, cfg)
-        raw, naive_raw = _estimate(seg, env, streams, box, cfg)
-        comp = _compensate(raw, seg, spec, streams, cfg)
-        pred = raw if comp is None else comp
+        unsmoothed, naive_raw = _estimate(seg, env, streams, box, cfg)
+        comp = _compensate(unsmoothed, seg, spec, streams, cfg)
+        raw = _smooth(unsmoothed, cfg, seg.fps)  # the estimator's output
+        pred = raw if comp is None else _smooth(comp, cfg, seg.fps)
         naive_comp = None if comp is None else _compensate(naive_raw, seg, spec, streams, cfg)
         naive = naive_raw if naive_comp is None else naive_comp
         sensor = _sensor(seg, env, streams, point)
@@ -260,12 +272,13 @@ def score_control(
         clip = clip.select_time(0.0, max(0.5, float(lead) - cfg.settle_s - 0.1))  # before the final vent
     streams = read_streams(root / spec["file"])
     box = roi_box(env, (0.0, 0.0), cfg)
-    raw, _ = _estimate(clip, env, streams, box, cfg)
+    unsmoothed, _ = _estimate(clip, env, streams, box, cfg)
     first = (
         np.arange(clip.n_frames) < clip.n_frames // 2
     )  # learn the pumping on the first half, score the second
-    comp = _compensate(raw, clip, spec, streams, cfg, learn=first)
-    pred = raw if comp is None else comp
+    comp = _compensate(unsmoothed, clip, spec, streams, cfg, learn=first)
+    raw = _smooth(unsmoothed, cfg, clip.fps)
+    pred = raw if comp is None else _smooth(comp, cfg, clip.fps)
     series = series_dir / f"{spec['name']}.csv"
     write_series(series, clip, pred, _sensor(clip, env, streams, (0.0, 0.0)), raw)
     f = resample_to_frames(streams.wrench_t_ns, streams.force_n, clip.t_ns, fps=clip.fps)[~first]

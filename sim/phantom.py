@@ -45,7 +45,8 @@ class PhantomConfig:
     :param chamber_half_mm: half side of the square pumped region under the slab centre.
     :param tool_mass_kg: mass of the tool below the F/T sensor.
     :param view: the camera's named view (:data:`sim.views.CAMERA_VIEWS`); it fills in whichever of
-        ``camera_pos_m``, ``camera_xyaxes`` and ``fovy_deg`` are not given.
+        ``camera_pos_m``, ``camera_xyaxes`` and ``fovy_deg`` are not given, at construction (so
+        ``dataclasses.replace(cfg, view=...)`` keeps the camera already filled in: build a new config).
     :param inclusion_mm: a stiffer inclusion, (x, y, radius) mm: the slab's lower and middle grid nodes
         within the radius are held to their rest positions by springs of ``inclusion_stiffness_n_m``
         per axis, as a hard nodule under the surface holds the tissue above it (it neither pumps nor

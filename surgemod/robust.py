@@ -88,12 +88,12 @@ class ForceLowPass:
     True
     """
 
-    def __init__(self, cutoff_hz: float, *, fps: float, channels: int | None = None):
+    def __init__(self, cutoff_hz: float, *, fps: float):
         from scipy.signal import butter
 
         self.cutoff_hz, self.fps = float(cutoff_hz), float(fps)
         self.b, self.a = butter(2, self.cutoff_hz / (self.fps / 2.0))
-        self._zi: np.ndarray | None = None if channels is None else np.zeros((2, channels))
+        self._zi: np.ndarray | None = None  # the filter state, one column per channel (set on the first call)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         from scipy.signal import lfilter

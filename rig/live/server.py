@@ -201,8 +201,7 @@ class LiveServer:
         self, topic: str, image: np.ndarray, *, stamp_ns: int, log_time: int, frame_id: str = "camera"
     ) -> None:
         """Queue one camera frame (H, W, 3) uint8 RGB, sent as a downscaled JPEG while watched."""
-        channel = self._channels.get(topic)
-        if channel is not None and not self._watched[topic]:
+        if topic in self._channels and not self._is_watched(topic):
             return  # nobody looks: spare the JPEG encoding
         self._enqueue(topic, _Frame(topic, image, stamp_ns, frame_id, log_time))
 
@@ -265,6 +264,18 @@ class LiveServer:
         if self._server is not None:
             self._server.clear_session()
 
+    def _is_watched(self, topic: str) -> bool:
+        """Whether a client subscribes to ``topic``: our count, or the SDK's own view of the channel.
+
+        The SDK can miss an ``on_subscribe`` callback when a client subscribes to a channel created
+        while it connects (seen once in the suite: a viewer got no frame at all); ``has_sinks`` is the
+        SDK's truth about who receives the channel, so a frame is never withheld from a real subscriber.
+        """
+        if self._watched[topic] > 0:
+            return True
+        channel = self._channels.get(topic)
+        return channel is not None and bool(channel.has_sinks())
+
     def _subscribed(self, client_id: int, topic: str, on: bool) -> None:
         with self._lock:
             stats = self._clients.setdefault(client_id, _ClientStats())
@@ -302,7 +313,7 @@ class LiveServer:
         elif isinstance(item, _Message) and item.topic in LATCHED_TOPICS:
             self._latched[item.topic] = item
         if isinstance(item, _Frame):
-            if item.topic in self._channels and not self._watched[item.topic]:
+            if item.topic in self._channels and not self._is_watched(item.topic):
                 return
             data = self._jpeg(item)
             channel = self._channel(item.topic, COMPRESSED_IMAGE, _compressed_schema())

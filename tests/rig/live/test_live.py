@@ -294,3 +294,32 @@ def test_rig_live_layout_prints_a_foxglove_layout_for_the_recorded_topics(capsys
                   "/arm/state", "/session/events"):  # fmt: skip
         assert topic in text, topic
     assert {p.split("!")[0] for p in layout["configById"]} >= {"Image", "Plot", "3D", "StateTransitions"}
+
+
+def test_a_missed_subscribe_callback_does_not_withhold_frames_from_a_subscribed_viewer(tmp_path, monkeypatch):
+    """The SDK once skipped ``on_subscribe`` for the camera channel (created as the viewer connected):
+    the viewer was subscribed but got no frame. Frames now follow the SDK's own view of subscribers."""
+    import time
+
+    import numpy as np
+
+    from rig.live.server import LiveConfig, LiveServer
+
+    monkeypatch.setattr(LiveServer, "_subscribed", lambda self, client_id, topic, on: None)  # every callback lost
+    server = LiveServer(LiveConfig(host="127.0.0.1", port=0)).start()
+    frame = np.full((480, 640, 3), 128, np.uint8)
+    try:
+        server.offer_image("/camera/color/compressed", frame, stamp_ns=1, log_time=1)  # the channel exists
+        assert server.flush()
+        client = start_client(server.url, tmp_path / "client.json")
+        deadline = time.monotonic() + 60
+        while not server._channels["/camera/color/compressed"].has_sinks():
+            assert time.monotonic() < deadline, "the client never subscribed"
+            time.sleep(0.02)
+        for i in range(5):
+            server.offer_image("/camera/color/compressed", frame, stamp_ns=10 + i, log_time=10 + i)
+        assert server.flush()
+    finally:
+        server.close()
+    frames = client.result()["messages"]["/camera/color/compressed"]
+    assert [int(m["t"]) for m in frames] == [10, 11, 12, 13, 14]

@@ -149,6 +149,14 @@ class CameraDegrader:
         self._vignette = (1.0 - realism.vignetting * r2 * (2 - r2)).astype(np.float32)[..., None]
         self.last_shift_px = np.zeros(2)
 
+    def warp(self, image: np.ndarray, interpolation: int = cv2.INTER_NEAREST) -> np.ndarray:
+        """``image`` (a depth render) moved by the last frame's mount sway and lens distortion: aligned to it."""
+        shift = self.last_shift_px
+        if not (np.any(shift) or self.realism.k1 or self.realism.k2):
+            return image
+        return cv2.remap(image, self._map[0] - np.float32(shift[0]), self._map[1] - np.float32(shift[1]),
+                         interpolation, borderMode=cv2.BORDER_REFLECT)  # fmt: skip
+
     def dist_coeffs(self) -> np.ndarray:
         """OpenCV distortion coefficients (k1, k2, p1, p2, k3) of the simulated lens."""
         return np.array([self.realism.k1, self.realism.k2, 0.0, 0.0, 0.0])

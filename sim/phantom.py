@@ -357,6 +357,19 @@ class Phantom:
         self.renderer.update_scene(self.data, camera=self._cam)
         return self.renderer.render().copy()
 
+    def render_depth(self) -> np.ndarray:
+        """Depth of the camera view now from MuJoCo's depth buffer, (H, W) float32 m along the optical axis."""
+        if not self._can_render:
+            raise RuntimeError("this Phantom was built with render=False")
+        if self.renderer is None:
+            self.renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
+        self.renderer.update_scene(self.data, camera=self._cam)
+        self.renderer.enable_depth_rendering()
+        try:
+            return self.renderer.render().astype(np.float32)
+        finally:
+            self.renderer.disable_depth_rendering()
+
     def camera_matrix(self) -> np.ndarray:
         """Pinhole intrinsics K (3×3, px) of the rendered images, OpenCV convention.
 

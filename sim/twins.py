@@ -28,6 +28,7 @@ from drivers.elfin.kinematics import UnreachableError
 from drivers.elfin.reach import READY_DEG, SIM_MOUNT, ArmMount
 from drivers.limits import MotionLimits
 from sim.camera_realism import CameraDegrader, CameraRealism
+from sim.depth import DEPTH_PRESETS, DEPTH_SCALE_M, DepthDegrader, DepthRealism
 from sim.highlights import WetHighlights
 from sim.timing import TimingModel, TimingStamper
 from sim.world import SimWorld
@@ -70,10 +71,13 @@ class SimCamera(_Twin, Camera):
 
     :param world: the shared world.
     :param fps: frame rate.
+    :param depth: also render depth aligned to colour (``meta["depth"]``, uint16 mm, 0: no return), an
+        L515's; its noise and holes follow ``depth_realism`` (default: the counterpart of ``realism``).
     """
 
     def __init__(self, world: SimWorld, *, name: str = "camera", fps: float = 30.0,
-                 timing: TimingModel | None = None, realism: CameraRealism | None = None, seed: int = 0):
+                 timing: TimingModel | None = None, realism: CameraRealism | None = None, seed: int = 0,
+                 depth: bool = False, depth_realism: DepthRealism | None = None):
         super().__init__(name)
         self.world = world
         self._set_timing(timing)
@@ -87,6 +91,10 @@ class SimCamera(_Twin, Camera):
         self._glints = WetHighlights(world.phantom, seed=seed, strength=self.realism.highlights) if self.realism.highlights else None
         self._exposure_start: np.ndarray | None = None
         self._seq = 0
+        self.depth = depth
+        if depth_realism is None:
+            depth_realism = DEPTH_PRESETS["clean" if self.realism.is_clean else "realistic"]
+        self._depth = DepthDegrader(depth_realism, seed=seed, warp=self._degrader.warp) if depth else None
 
     def start(self) -> None:
         super().start()
@@ -115,6 +123,9 @@ class SimCamera(_Twin, Camera):
             renders = [now] if self._exposure_start is None else [self._exposure_start, now]
             image = self._degrader.degrade(renders, self.world.time_s)
             meta = {"K": self.intrinsics, "sim_time_s": self.world.time_s}
+            if self._depth is not None:  # same scene, same instant, same pixels: colour and depth share stamps
+                meta.update(depth=self._depth.degrade(self.world.phantom.render_depth(), image),
+                            depth_scale_m=DEPTH_SCALE_M, depth_aligned=True, depth_t_device_ns=stamps[0])  # fmt: skip
             if np.any(self.dist_coeffs):
                 meta["D"] = [float(d) for d in self.dist_coeffs]
             self._emit(ImageSample(t_device_ns=stamps[0], t_host_ns=stamps[1], seq=self._seq, image=image,

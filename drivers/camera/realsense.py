@@ -9,7 +9,11 @@ ships with it off) and the frame counter, whose gaps are counted as dropped fram
 Three sources behind one pipeline: an attached L515, a ``.bag`` file (``playback_path``, read as
 fast as the consumer takes frames) or an injected ``rs.device`` such as an ``rs.software_device``
 fed with rendered frames — the tests run the real SDK pipeline this way. ``record_path`` writes
-a ``.bag`` alongside.
+a ``.bag`` alongside (raw streams: depth is aligned again when the file is played back).
+
+Depth is aligned to colour by the SDK's own ``rs.align(rs.stream.color)`` (mm at the colour size, so
+``K`` / ``D`` hold for it). A live ``rs.software_device``'s depth frames lack the units ``rs.align``
+needs (pyrealsense2 2.54 cannot set them), so those are refused; a ``.bag`` recorded from one has them.
 """
 
 from __future__ import annotations
@@ -71,7 +75,9 @@ class RealSenseConfig:
 
     :param width, height: colour size, one of ``COLOR_SIZES``.
     :param fps: frame rate, one of ``FPS_CHOICES``.
-    :param depth: also stream Z16 depth (kept in ``meta["depth"]``, not aligned to colour).
+    :param depth: also stream Z16 depth into ``meta["depth"]``.
+    :param align_depth: align depth to colour with ``rs.align``: ``meta["depth"]`` is then uint16 mm at
+        the colour size; False keeps the raw, unaligned frame in the sensor's depth units.
     :param depth_width, depth_height: depth size, one of ``DEPTH_SIZES``.
     :param serial: pick this serial number when several cameras are attached.
     :param record_path: write the streams to this ``.bag`` while running.
@@ -84,6 +90,7 @@ class RealSenseConfig:
     height: int = 720
     fps: int = 30
     depth: bool = False
+    align_depth: bool = True
     depth_width: int = 640
     depth_height: int = 480
     serial: str | None = None
@@ -138,8 +145,11 @@ class RealSenseCamera(ThreadedCamera):
     ``meta`` holds ``frame_counter``, ``hw_timestamp_us``, ``timestamp_ms`` and
     ``timestamp_domain`` (as the SDK reports them), ``global_timestamp_ns`` (host system clock, UTC
     epoch, when the domain is GLOBAL_TIME), ``sensor_timestamp_us`` / ``time_of_arrival_ms`` where
-    present, ``K`` / ``D`` (intrinsics) and, with depth, ``depth`` (uint16 array) and
-    ``depth_scale_m``. Gaps in the frame counter emit a ``frame_drop`` :class:`DeviceEvent`.
+    present and ``K`` / ``D`` (colour intrinsics). With a depth frame in the frameset: ``depth``, (H, W)
+    uint16 — aligned: mm at the colour size, 0 = no depth; else the raw Z16 —, ``depth_scale_m`` (metres
+    per unit of ``depth``: 0.001 aligned), ``depth_units_m`` (the sensor's own unit, e.g. 0.00025),
+    ``depth_aligned``, ``depth_frame_counter`` and ``depth_t_device_ns`` (the depth frame's own device
+    time, reckoned as ``t_device_ns``). Gaps in the frame counter emit a ``frame_drop`` event.
 
     :param config: stream setup.
     :param name: bench role, used in topics and messages.
@@ -157,8 +167,9 @@ class RealSenseCamera(ThreadedCamera):
         self._pipe: Any = None
         self._rs_config: Any = None
         self._serial: str | None = None
-        self._unwrap = HardwareClockUnwrapper()
+        self._unwrap, self._depth_unwrap = HardwareClockUnwrapper(), HardwareClockUnwrapper()
         self._depth_scale_m: float | None = None
+        self._align: Any = None  # the rs.align(color) block, when depth is aligned
         self.playback_device: Any = None  # the rs.playback of a .bag source, resolved by configure()
         self.device_name = ""
         self.global_time_sensors: list[str] = []
@@ -268,8 +279,9 @@ class RealSenseCamera(ThreadedCamera):
         intr = color.get_intrinsics()
         self.intrinsics = np.array([[intr.fx, 0.0, intr.ppx], [0.0, intr.fy, intr.ppy], [0.0, 0.0, 1.0]])
         self._distortion = [float(c) for c in intr.coeffs]
-        depth_sensor = device.first_depth_sensor() if _has_depth(rs, profile) else None
-        self._depth_scale_m = float(depth_sensor.get_depth_scale()) if depth_sensor is not None else None
+        self._depth_scale_m = _depth_units(rs, profile)
+        aligned = self._depth_scale_m is not None and self.config.align_depth
+        self._align = rs.align(rs.stream.color) if aligned else None  # kept: it caches its tables
         self._start_capture("realsense", self.end_of_file)
 
     def stop(self) -> None:
@@ -338,17 +350,32 @@ class RealSenseCamera(ThreadedCamera):
         )
         image = np.array(np.asanyarray(color.get_data()), copy=True)  # the SDK recycles frame memory
         if self._depth_scale_m is not None:
-            depth = frames.get_depth_frame()
-            if depth:
-                meta["depth"] = np.array(np.asanyarray(depth.get_data()), copy=True)
-                meta["depth_scale_m"] = self._depth_scale_m
-                meta["depth_frame_counter"] = _meta(rs, depth, "frame_counter") or int(
-                    depth.get_frame_number()
-                )
+            self._add_depth(rs, frames, meta)
         self.frames_received += 1
         self._emit(
             ImageSample(t_device_ns=t_device_ns, t_host_ns=t_host_ns, seq=counter, image=image, meta=meta)
         )
+
+    def _add_depth(self, rs: Any, frames: Any, meta: dict[str, Any]) -> None:
+        raw = frames.get_depth_frame()
+        if not raw:
+            return
+        units = float(raw.get_units())  # what rs.align reckons with
+        if self._align is not None:
+            if units <= 0:
+                why = "(a software device's cannot, in pyrealsense2 2.54): use align_depth=False"
+                raise DriverError(f"{self}: rs.align needs depth frames with depth units {why}")
+            aligned = self._align.process(frames).get_depth_frame()
+            meta["depth"] = depth_to_mm(np.asanyarray(aligned.get_data()), units)
+            meta["depth_scale_m"] = 0.001
+        else:
+            units = units or (self._depth_scale_m or 0.0)  # a software device's frames: the sensor's
+            meta["depth"] = np.array(np.asanyarray(raw.get_data()), copy=True)
+            meta["depth_scale_m"] = units
+        meta["depth_units_m"], meta["depth_aligned"] = units, self._align is not None
+        counter = _meta(rs, raw, "frame_counter")
+        meta["depth_frame_counter"] = int(raw.get_frame_number()) if counter is None else counter
+        meta["depth_t_device_ns"] = _device_ns(rs, raw, self._depth_unwrap)
 
     def _timestamps(self, rs: Any, frame: Any, meta: dict[str, Any]) -> int:
         ts_ms = float(frame.get_timestamp())
@@ -368,9 +395,20 @@ class RealSenseCamera(ThreadedCamera):
             meta["global_timestamp_ns"] = round(ts_ms * 1e6)
         if hw_us is not None:
             meta["hw_timestamp_us"] = hw_us
-            return self._unwrap(hw_us) * 1000
-        # no metadata (e.g. kernel without the RealSense metadata patch): the SDK time is all there is
-        return round(ts_ms * 1e6)
+        return _device_ns(rs, frame, self._unwrap)
+
+
+def depth_to_mm(raw: np.ndarray, units_m: float) -> np.ndarray:
+    """Z16 in ``units_m`` metres to uint16 mm: round half up, 0 (no depth) stays 0, clipped to 65535."""
+    mm = np.floor(raw.astype(np.float32) * np.float32(units_m * 1000.0) + np.float32(0.5))
+    return np.minimum(mm, 65535.0).astype(np.uint16)
+
+
+def _device_ns(rs: Any, frame: Any, unwrap: HardwareClockUnwrapper) -> int:
+    """The frame's device time: the hardware timestamp (µs, unwrapped) × 1000; without metadata (a
+    kernel without the RealSense metadata patch) the SDK time is all there is."""
+    hw_us = _meta(rs, frame, "frame_timestamp")
+    return unwrap(hw_us) * 1000 if hw_us is not None else round(float(frame.get_timestamp()) * 1e6)
 
 
 def _enable_global_time(rs: Any, device: Any) -> list[str]:
@@ -385,8 +423,13 @@ def _enable_global_time(rs: Any, device: Any) -> list[str]:
     return done
 
 
-def _has_depth(rs: Any, profile: Any) -> bool:
-    return any(s.stream_type() == rs.stream.depth for s in profile.get_streams())
+def _depth_units(rs: Any, profile: Any) -> float | None:
+    """Depth unit (m) if ``profile`` streams depth; by option: a recorder's sensors aren't depth_sensors."""
+    if not any(s.stream_type() == rs.stream.depth for s in profile.get_streams()):
+        return None
+    sensors = profile.get_device().query_sensors()
+    units = [s.get_option(rs.option.depth_units) for s in sensors if s.supports(rs.option.depth_units)]
+    return float(units[0]) if units else 0.0
 
 
 def _meta(rs: Any, frame: Any, name: str) -> int | None:

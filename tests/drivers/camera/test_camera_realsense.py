@@ -22,10 +22,16 @@ from drivers.camera.realsense import (  # noqa: E402
     RealSenseCamera,
     RealSenseConfig,
     _version_tuple,
+    depth_to_mm,
 )
 
 W, H = 960, 540
 DW, DH = 320, 240
+# Aligned-depth geometry: undistorted pinholes (f, ppx, ppy) sharing one optical centre (identity
+# extrinsics). Colour x maps to depth u = (x - 160.75) / 2 (y: v = (y - 30.75) / 2), so a depth pixel
+# covers a 2x2 colour block (plus the shared edge) and the 320x240 depth covers colour columns 160..800
+# and rows 30..510; the rest of the colour frame has no depth.
+COLOR_PINHOLE, DEPTH_PINHOLE = (1056.0, 479.75, 269.75), (528.0, 159.5, 119.5)
 
 
 def render_frames(n: int, width: int = W, height: int = H) -> list[np.ndarray]:
@@ -55,38 +61,49 @@ def frames() -> list[np.ndarray]:
     return out
 
 
-def _stream(kind, uid: int, width: int, height: int, fmt, bpp: int):
+def _stream(kind, uid: int, width: int, height: int, fmt, bpp: int, pinhole=None):
     vs = rs.video_stream()
     vs.type, vs.index, vs.uid = kind, 0, uid
     vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = width, height, 30, bpp, fmt
     intr = rs.intrinsics()
-    intr.width, intr.height, intr.fx, intr.fy = width, height, 1.1 * width, 1.1 * width
-    intr.ppx, intr.ppy = width / 2 - 0.5, height / 2 + 0.25
-    intr.model, intr.coeffs = rs.distortion.brown_conrady, [0.01, -0.02, 0.0, 0.0, 0.003]
+    intr.width, intr.height = width, height
+    if pinhole is None:
+        intr.fx = intr.fy = 1.1 * width
+        intr.ppx, intr.ppy = width / 2 - 0.5, height / 2 + 0.25
+        intr.model, intr.coeffs = rs.distortion.brown_conrady, [0.01, -0.02, 0.0, 0.0, 0.003]
+    else:
+        intr.fx = intr.fy = pinhole[0]
+        intr.ppx, intr.ppy = pinhole[1], pinhole[2]
+        intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
     vs.intrinsics = intr
     return vs
 
 
 class SoftwareL515:
     """An ``rs.software_device`` shaped like an L515: an RGB sensor (and a depth sensor), both with
-    ``global_time_enabled`` (off by default, as on the real camera) and frame metadata."""
+    ``global_time_enabled`` (off by default, as on the real camera) and frame metadata. With depth,
+    the depth-to-colour extrinsics are registered as identity (what ``rs.align`` needs); ``pinholes``
+    gives both streams undistorted (f, ppx, ppy) intrinsics instead of the default distorted ones."""
 
-    def __init__(self, width: int = W, height: int = H, *, depth: bool = False):
+    def __init__(self, width: int = W, height: int = H, *, depth: bool = False, pinholes=(None, None)):
         self.device = rs.software_device()
         self.device.register_info(rs.camera_info.name, "Intel RealSense L515")
         self.device.register_info(rs.camera_info.serial_number, "f0000001")
         self.color_sensor = self.device.add_sensor("RGB Camera")
         self.color = self.color_sensor.add_video_stream(
-            _stream(rs.stream.color, 1, width, height, rs.format.rgb8, 3), True
+            _stream(rs.stream.color, 1, width, height, rs.format.rgb8, 3, pinholes[0]), True
         ).as_video_stream_profile()
         self.sensors = [self.color_sensor]
         self.depth_sensor = None
         if depth:
             self.depth_sensor = self.device.add_sensor("L500 Depth Sensor")
             self.depth = self.depth_sensor.add_video_stream(
-                _stream(rs.stream.depth, 2, DW, DH, rs.format.z16, 2), True
+                _stream(rs.stream.depth, 2, DW, DH, rs.format.z16, 2, pinholes[1]), True
             ).as_video_stream_profile()
             self.depth_sensor.add_read_only_option(rs.option.depth_units, 0.00025)
+            identity = rs.extrinsics()
+            identity.rotation, identity.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0.0, 0.0]
+            self.depth.register_extrinsics_to(self.color, identity)
             self.sensors.append(self.depth_sensor)
         for sensor in self.sensors:
             rng = rs.option_range()
@@ -101,23 +118,26 @@ class SoftwareL515:
         hw_us: int,
         global_ms: float | None = None,
         depth: np.ndarray | None = None,
+        depth_offset_us: int = 0,
     ) -> None:
-        """Inject one colour frame (and a depth frame with the same timestamps)."""
-        pairs = [(self.color_sensor, self.color, rgb, 3)]
+        """Inject one colour frame (and a depth frame with the same timestamps + ``depth_offset_us``)."""
+        pairs = [(self.color_sensor, self.color, rgb, 3, 0)]
         if depth is not None:
-            pairs.append((self.depth_sensor, self.depth, depth, 2))
-        for sensor, profile, pixels, bpp in pairs:
+            pairs.append((self.depth_sensor, self.depth, depth, 2, depth_offset_us))
+        for sensor, profile, pixels, bpp, offset_us in pairs:
             frame = rs.software_video_frame()
             frame.pixels = np.ascontiguousarray(pixels)
             frame.bpp, frame.stride = bpp, bpp * pixels.shape[1]
             if global_ms is None:
-                frame.timestamp, frame.domain = hw_us / 1000.0, rs.timestamp_domain.hardware_clock
+                frame.timestamp = (hw_us + offset_us) / 1000.0
+                frame.domain = rs.timestamp_domain.hardware_clock
             else:
-                frame.timestamp, frame.domain = global_ms, rs.timestamp_domain.global_time
+                frame.timestamp = global_ms + offset_us / 1000.0
+                frame.domain = rs.timestamp_domain.global_time
             frame.frame_number = counter
             frame.profile = profile
             sensor.set_metadata(rs.frame_metadata_value.frame_counter, counter)
-            sensor.set_metadata(rs.frame_metadata_value.frame_timestamp, hw_us)
+            sensor.set_metadata(rs.frame_metadata_value.frame_timestamp, hw_us + offset_us)
             sensor.on_video_frame(frame)
 
 
@@ -143,6 +163,13 @@ class Collector:
                 f"got {len(self.images)} of {n} frames; events {[e.detail for e in self.events]}"
             )
 
+    def wait_event(self, kind: str, timeout_s: float = 10.0) -> DeviceEvent:
+        with self._cond:
+            assert self._cond.wait_for(lambda: any(e.kind == kind for e in self.events), timeout_s), (
+                f"no {kind!r} event; events {[(e.kind, e.detail) for e in self.events]}"
+            )
+            return next(e for e in self.events if e.kind == kind)
+
 
 def _stream_through(
     cam: RealSenseCamera,
@@ -152,6 +179,7 @@ def _stream_through(
     t0_us=5_000_000,
     global_base_ms: float | None = 1.7e12,
     depth=None,
+    depth_offset_us: int = 0,
 ) -> Collector:
     got = Collector()
     cam.subscribe(got)
@@ -162,7 +190,8 @@ def _stream_through(
         for i, (img, counter) in enumerate(zip(frames, counters, strict=True)):
             hw_us = t0_us + 33_333 * counter
             g = None if global_base_ms is None else global_base_ms + 33.333 * counter
-            sw.push(img, counter=counter, hw_us=hw_us, global_ms=g, depth=None if depth is None else depth[i])
+            d = None if depth is None else depth[i]
+            sw.push(img, counter=counter, hw_us=hw_us, global_ms=g, depth=d, depth_offset_us=depth_offset_us)
             got.wait_images(i + 1)
     finally:
         cam.close()
@@ -258,19 +287,106 @@ def test_bag_is_written_and_read_back_with_the_same_frames_and_timestamps(frames
     np.testing.assert_allclose(cam.intrinsics, live.images[0].meta["K"])
 
 
-def test_depth_is_streamed_with_its_scale(frames):
+def _depth_config(**kwargs) -> RealSenseConfig:
+    return RealSenseConfig(width=W, height=H, depth=True, depth_width=DW, depth_height=DH, **kwargs)
+
+
+def test_unaligned_depth_is_the_raw_frame_in_sensor_units_and_says_so(frames):
     sw = SoftwareL515(depth=True)
     rng = np.random.default_rng(3)
     depth = [rng.integers(200, 4000, (DH, DW), dtype=np.uint16) for _ in range(3)]
-    cam = RealSenseCamera(
-        RealSenseConfig(width=W, height=H, depth=True, depth_width=DW, depth_height=DH), device=sw.device
-    )
-    got = _stream_through(cam, sw, frames[:3], range(3), depth=depth)
+    cam = RealSenseCamera(_depth_config(align_depth=False), device=sw.device)
+    got = _stream_through(cam, sw, frames[:3], range(3), global_base_ms=None, depth=depth)
     assert sorted(cam.global_time_sensors) == ["L500 Depth Sensor", "RGB Camera"]
-    for sample, d in zip(got.images, depth, strict=True):
+    for k, (sample, d) in enumerate(zip(got.images, depth, strict=True)):
         np.testing.assert_array_equal(sample.meta["depth"], d)
-        assert sample.meta["depth_scale_m"] == pytest.approx(0.00025)
-        assert sample.meta["depth_frame_counter"] == sample.seq
+        assert sample.meta["depth"].dtype == np.uint16
+        assert sample.meta["depth_scale_m"] == sample.meta["depth_units_m"] == pytest.approx(0.00025)
+        assert sample.meta["depth_aligned"] is False
+        assert sample.meta["depth_frame_counter"] == sample.seq == k
+        # colour and depth were captured together: both carry the injected hardware time
+        assert sample.t_device_ns == sample.meta["depth_t_device_ns"] == (5_000_000 + 33_333 * k) * 1000
+
+
+def test_live_software_device_depth_is_not_aligned_and_the_driver_says_why(frames):
+    # pyrealsense2 2.54's software_video_frame has no depth_units, so its depth frames carry none and
+    # rs.align would put every pixel at z = 0 (all "no depth"): the driver refuses instead
+    sw = SoftwareL515(depth=True)
+    cam = RealSenseCamera(_depth_config(), device=sw.device)
+    got = Collector()
+    cam.subscribe(got)
+    with cam:
+        cam.start()
+        sw.push(frames[0], counter=0, hw_us=5_000_000, depth=np.full((DH, DW), 4000, np.uint16))
+        error = got.wait_event("error")
+    assert "with depth units" in error.detail and "align_depth=False" in error.detail
+    assert not got.images
+
+
+def _aligned_through_bag(tmp_path: Path, frames, depth, offset_us: int) -> tuple[Collector, Collector]:
+    """Record a software L515 (raw depth) to a .bag, then play it back with depth aligned to colour."""
+    bag = tmp_path / "l515-depth.bag"
+    sw = SoftwareL515(depth=True, pinholes=(COLOR_PINHOLE, DEPTH_PINHOLE))
+    cam = RealSenseCamera(_depth_config(align_depth=False, record_path=bag), device=sw.device)
+    counters = range(len(depth))
+    live = _stream_through(cam, sw, frames[: len(depth)], counters, depth=depth, depth_offset_us=offset_us)
+    cam = RealSenseCamera(RealSenseConfig(playback_path=bag, timeout_s=0.5))
+    back = Collector()
+    cam.subscribe(back)
+    with cam:
+        cam.start()
+        assert cam.wait_end_of_file(20.0)
+    assert (cam.width, cam.height) == (W, H) and len(back.images) == len(depth)
+    return live, back
+
+
+def test_depth_is_aligned_to_colour_in_mm_with_its_own_timestamps(frames, tmp_path: Path):
+    u = np.arange(DW, dtype=np.uint16)[None, :].repeat(DH, axis=0)
+    plane = np.full((DH, DW), 4000, np.uint16)  # 1000 mm in the sensor's 0.25 mm units
+    plane[50:70, 100:120] = 0  # a hole: no depth there
+    ramp = (4000 + 4 * u).astype(np.uint16)  # 1000 mm + 1 mm per depth column
+    live, back = _aligned_through_bag(tmp_path, frames, [plane, ramp], offset_us=150)
+
+    for k, (a, b) in enumerate(zip(live.images, back.images, strict=True)):
+        hw_us = 5_000_000 + 33_333 * k
+        assert b.seq == a.seq == k and b.t_device_ns == a.t_device_ns == hw_us * 1000
+        assert b.meta["depth_t_device_ns"] == a.meta["depth_t_device_ns"] == (hw_us + 150) * 1000
+        assert b.meta["depth_frame_counter"] == k
+        assert b.meta["depth_aligned"] is True and a.meta["depth_aligned"] is False
+        assert b.meta["depth_scale_m"] == 0.001
+        assert b.meta["depth_units_m"] == pytest.approx(0.00025)
+        assert b.meta["depth"].shape == (H, W) and b.meta["depth"].dtype == np.uint16
+        assert a.meta["depth"].shape == (DH, DW)
+        np.testing.assert_allclose(b.meta["K"], [[1056, 0, 479.75], [0, 1056, 269.75], [0, 0, 1]])
+        d = b.meta["depth"]
+        # no depth maps outside colour columns 160..800 / rows 30..510
+        for outside in (d[:29], d[512:], d[:, :159], d[:, 802:]):
+            assert not outside.any()
+
+    d = back.images[0].meta["depth"].astype(int)
+    hole = np.zeros((H, W), bool)
+    hole[130:171, 360:401] = True  # depth rows 50..69 / columns 100..119, with a 1-pixel margin
+    inside = d[31:510, 161:800]
+    assert (inside[~hole[31:510, 161:800]] == 1000).all()
+    assert not d[132:169, 362:399].any()  # the hole's interior: still no depth
+    assert (d > 0).sum() == pytest.approx(481 * 641 - 39 * 39, abs=2 * (481 + 641))
+
+    d = back.images[1].meta["depth"].astype(int)[31:510, 161:800]
+    x = np.arange(161, 800)
+    expected = 1000 + (x - 160.75) / 2  # the ramp at each colour column's depth position
+    assert np.abs(d - expected[None, :]).max() <= 1.0
+    assert (d == d[:1]).all()  # constant down each column
+    assert d[0, 0] == 1000 and d[0, -1] == 1000 + 319
+
+
+def test_depth_to_mm_rounds_keeps_no_depth_and_clips():
+    raw = np.array([[0, 1, 2, 3, 4001, 4002, 4003, 65535]], np.uint16)
+    l515_units = float(np.float32(0.00025))  # the sensor reports it as a float32
+    mm = depth_to_mm(raw, l515_units)
+    assert mm.dtype == np.uint16 and mm.shape == raw.shape
+    assert mm.tolist() == [[0, 0, 1, 1, 1000, 1001, 1001, 16384]]
+    assert depth_to_mm(raw, 0.001).tolist() == raw.tolist()
+    assert depth_to_mm(np.array([0, 20_000, 40_000], np.uint16), 0.002).tolist() == [0, 40_000, 65_535]
 
 
 def test_mode_the_camera_does_not_offer_is_refused_with_the_offers():

@@ -107,7 +107,7 @@ SIM_OPTIONS: dict[str, dict[str, type]] = {
     "ft": {"rate_hz": float, "noise_n": float},
     "arm": {"rate_hz": float, "servo": bool},
     "regulator": {"rate_hz": float},
-    "camera": {"fps": float, "realism": str, "realism_seed": int},
+    "camera": {"fps": float, "realism": str, "realism_seed": int, "depth": bool},
 }
 
 
@@ -232,7 +232,7 @@ def build_devices(bench: BenchConfig, world: Any, *, seed: int = 0, camera: bool
 
             devices[role] = SimCamera(world, name=role, fps=o.get("fps", 30.0),
                                       realism=camera_realism(o.get("realism", "clean")),
-                                      seed=int(o.get("realism_seed", seed)))  # fmt: skip
+                                      seed=int(o.get("realism_seed", seed)), depth=bool(o.get("depth", True)))  # fmt: skip
     return devices
 
 

@@ -204,6 +204,26 @@ def decode_image(msg: Any, schema_name: str) -> np.ndarray:
     return np.ascontiguousarray(img[..., :3])
 
 
+def decode_depth(schema_name: str, msg: Any) -> np.ndarray:
+    """The (H, W) uint16 depth (mm, 0 = no return) of a 16UC1 ``Image`` or a 16-bit PNG ``CompressedImage``."""
+    get = msg.get if isinstance(msg, dict) else lambda k: getattr(msg, k)
+    if schema_name in _IMAGE_SCHEMAS:
+        h, w, enc, step = int(get("height")), int(get("width")), str(get("encoding")), int(get("step"))
+        if enc.upper() not in ("16UC1", "MONO16"):
+            raise ValueError(f"depth Image encoding {enc!r} is not supported (16UC1, mono16)")
+        rows = np.frombuffer(bytes(get("data")), np.uint8)
+        if rows.size < h * step or step < 2 * w:
+            raise ValueError(f"depth image data has {rows.size} bytes and step {step}, expected {h}×{2 * w}")
+        dtype = ">u2" if int(get("is_bigendian")) else "<u2"
+        return np.ascontiguousarray(rows[: h * step].reshape(h, step)[:, : 2 * w]).view(dtype).astype(np.uint16)
+    if schema_name in _COMPRESSED_SCHEMAS:
+        d = cv2.imdecode(np.frombuffer(bytes(get("data")), np.uint8), cv2.IMREAD_UNCHANGED)
+        if d is None or d.dtype != np.uint16 or d.ndim != 2:
+            raise ValueError(f"CompressedImage ({get('format')!r}) is not a 16-bit single-channel depth PNG")
+        return d
+    raise ValueError(f"{schema_name} is not a depth image type (sensor_msgs/msg/Image or CompressedImage)")
+
+
 def _phase_event(t_ns: int, kind: str, detail: str) -> PhaseEvent:
     """Normalise an event: lower-case, a kind that is a phase name becomes a phase event."""
     kind, detail = kind.strip().lower(), detail.strip()
@@ -236,6 +256,36 @@ class SessionIndex:
     events: tuple[PhaseEvent, ...]
     layout: FileScan
     damaged: tuple[DamagedSpan, ...] = ()
+    depth_topic: str | None = None
+    depth_schema: str = ""
+    fx_px: float | None = None
+
+    def iter_depth(self, start: int, stop: int) -> Iterator[np.ndarray]:
+        """The depth of frames start..stop-1, (H, W) float32 m (0 where none), matched by capture stamp.
+
+        A colour frame whose depth frame is missing gets an all-zero (no depth) frame, so a dropped
+        depth frame costs that frame's w, not the clip.
+        """
+        if stop <= start or self.depth_topic is None:
+            return
+        lo, hi = int(self.log_ns[start:stop].min()), int(self.log_ns[start:stop].max()) + 1
+        found: dict[int, Any] = {}
+        for _, msg in _decoded(self.path, self.layout, self.depth_topic, starting_at=lo, ending_before=hi):
+            found[_stamp_ns(msg)] = msg
+        empty = np.zeros(self.frame_hw, np.float32)
+        for i in range(start, stop):
+            msg = found.pop(int(self.t_ns[i]), None)
+            if msg is None:
+                yield empty
+                continue
+            try:
+                mm = decode_depth(self.depth_schema, msg)
+            except ValueError as exc:
+                raise InputFileError(self.path, f"depth of frame {i} on {self.depth_topic}: {exc}") from exc
+            if mm.shape != self.frame_hw:
+                raise InputFileError(self.path, f"{self.depth_topic} is {mm.shape}, the frames {self.frame_hw}: "
+                                                "depth must be aligned to colour")  # fmt: skip
+            yield mm.astype(np.float32) * np.float32(0.001)
 
     def iter_frames(self, start: int, stop: int) -> Iterator[np.ndarray]:
         """Decode frames start..stop-1 (in capture-time order) as (H, W, 3) uint8 RGB."""
@@ -309,7 +359,16 @@ def read_session_index(
             te = _stamp_ns(msg) or message.publish_time
             events.append(_phase_event(te, str(getattr(msg, "kind", "")), str(getattr(msg, "detail", ""))))
     events.sort(key=lambda e: e.t_ns)
+    device = cam.strip("/").split("/")[0]
+    depth = next((t for t in (f"/{device}/depth", f"/{device}/depth/compressed") if t in topics), None)
+    fx = None
+    for info in (f"/{device}/depth/info", f"/{device}/info"):  # the first CameraInfo's K[0]
+        if info in topics and fx is None:
+            fx = next((float(msg.k[0]) for _, msg in _decoded(path, found, info) if float(msg.k[0]) > 0), None)
     return SessionIndex(
+        fx_px=fx,
+        depth_topic=depth,
+        depth_schema=topics.get(depth, "") if depth else "",
         path=path,
         topic=cam,
         schema_name=schema,

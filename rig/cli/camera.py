@@ -70,7 +70,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default: %(default)s)")
     p.add_argument("--fourcc", help="v4l2 pixel format, e.g. MJPG or YUYV")
     p.add_argument(
-        "--depth", action="store_true", help="realsense: also stream depth (kept in the driver only)"
+        "--depth", action="store_true",
+        help="realsense, sim: also record depth aligned to colour (/camera/depth, 16UC1 mm, and /camera/depth/info)"
     )
     p.add_argument("--bag-in", help="realsense: replay this .bag instead of a camera")
     p.add_argument("--bag-out", help="realsense: also write the streams to this .bag")
@@ -79,6 +80,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--out", required=True, type=out_file, help="output .mcap path")
     p.add_argument("--storage", choices=IMAGE_FORMATS, default="raw",
                    help="raw Image (lossless, default), PNG (lossless, slow) or JPEG (lossy)")  # fmt: skip
+    p.add_argument("--depth-storage", choices=("raw", "png"), default="raw",
+                   help="with --depth: raw Image 16UC1 (default) or lossless 16-bit PNG on /camera/depth/compressed")
     p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality 1-100 (default: %(default)s)")
     p.add_argument("--png-level", type=int, default=1, help="PNG zlib level 0-9 (default: %(default)s)")
     p.add_argument("--compression", choices=("none", "lz4", "zstd"), default="none",
@@ -148,7 +151,7 @@ def make_camera(args: argparse.Namespace) -> tuple[Camera, list[Any], Driver]:
             world.run_until_ns(now)
             time.sleep(world.dt_ns / 1e9)
 
-    return SimCamera(world, fps=args.fps), [world], drive
+    return SimCamera(world, fps=args.fps, depth=args.depth), [world], drive
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -242,7 +245,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     from rig.cli.live import start_live
 
     try:
-        storage = ImageStorage(format=args.storage, jpeg_quality=args.jpeg_quality, png_level=args.png_level)
+        storage = ImageStorage(format=args.storage, jpeg_quality=args.jpeg_quality, png_level=args.png_level,
+                               depth_format=args.depth_storage)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if args.seconds <= 0:

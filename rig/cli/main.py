@@ -74,7 +74,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise UserError("only --sim is available for `rig record`; real benches run `rig run PROTOCOL`")
     out = Path(args.out)
     cfg = PokeSessionConfig(seconds=args.seconds, depth_mm=args.depth, poke=not args.no_poke,
-                            pump=not args.no_pump)
+                            pump=not args.no_pump, camera_depth=not args.no_depth)
     live = start_live(args)  # first: a port in use stops here, before any file or device
     warn_unclosed(out.parent)
     try:
@@ -168,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth", type=float, default=4.0, help="poke depth below the rest surface, mm")
     p.add_argument("--no-poke", action="store_true", help="natural motion only (pumping, no contact)")
     p.add_argument("--no-pump", action="store_true", help="no pumping")
+    p.add_argument("--no-depth", action="store_true",
+                   help="no depth: by default the camera records depth aligned to colour on /camera/depth (16UC1 mm)")
     p.add_argument("--out", required=True, type=out_file, help="output .mcap path")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_live_arguments(p)

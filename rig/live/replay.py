@@ -67,7 +67,7 @@ def _advertise(path: Path, server: LiveServer) -> None:
         return
     for channel in summary.channels.values():
         schema = summary.schemas.get(channel.schema_id)
-        if schema is None:
+        if schema is None or _is_depth(channel.topic):
             continue
         if schema.name == IMAGE:
             server.advertise_image(f"{channel.topic}/compressed")
@@ -133,7 +133,7 @@ class _Sender:
         self._decoders: dict[int, Any] = {}
 
     def send(self, schema: Any, channel: Any, message: Any) -> int:
-        if schema is None:
+        if schema is None or _is_depth(channel.topic):
             return 0
         if schema.name != IMAGE:
             self.server.offer(channel.topic, schema.name, schema.data, message.data, message.log_time)
@@ -150,3 +150,8 @@ class _Sender:
         self.server.offer_image(f"{channel.topic}/compressed", decode_image(msg, IMAGE), stamp_ns=stamp,
                                 log_time=message.log_time, frame_id=msg.header.frame_id)  # fmt: skip
         return 1
+
+
+def _is_depth(topic: str) -> bool:
+    """Depth frames stay in the file, as in a recording's live view (600 kB a frame at 640×480)."""
+    return topic.endswith(("/depth", "/depth/compressed"))

@@ -56,11 +56,14 @@ class ImageStorage:
     :param format: ``"raw"`` (Image rgb8, default), ``"png"`` (lossless) or ``"jpeg"`` (lossy).
     :param jpeg_quality: JPEG quality 1–100 (only for ``"jpeg"``).
     :param png_level: zlib level 0–9 for PNG; 1 is fastest, higher levels save little on photos.
+    :param depth_format: aligned depth (when the camera gives it): ``"raw"`` (Image 16UC1 mm, default) or
+        ``"png"`` (lossless 16-bit PNG ``CompressedImage`` on ``depth/compressed``).
     """
 
     format: ImageFormat = "raw"
     jpeg_quality: int = 90
     png_level: int = 1
+    depth_format: Literal["raw", "png"] = "raw"
 
     def __post_init__(self) -> None:
         if self.format not in IMAGE_FORMATS:
@@ -69,6 +72,8 @@ class ImageStorage:
             raise ValueError(
                 f"ImageStorage.jpeg_quality must be an int in [1, 100], got {self.jpeg_quality!r}"
             )
+        if self.depth_format not in ("raw", "png"):
+            raise ValueError(f"ImageStorage.depth_format must be 'raw' or 'png', got {self.depth_format!r}")
         if not (isinstance(self.png_level, int) and 0 <= self.png_level <= 9):
             raise ValueError(f"ImageStorage.png_level must be an int in [0, 9], got {self.png_level!r}")
 

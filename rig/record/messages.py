@@ -241,3 +241,21 @@ def image_msg(image: Any, t_ns: int, frame_id: str = "camera") -> dict[str, Any]
         "step": w * 3,
         "data": image.tobytes() if hasattr(image, "tobytes") else bytes(image),
     }
+
+
+#: Message type of each topic suffix the recorder writes.
+TOPIC_TYPES: dict[str, str] = {
+    "wrench": "geometry_msgs/msg/WrenchStamped",
+    "color": "sensor_msgs/msg/Image",
+    "color/compressed": "sensor_msgs/msg/CompressedImage",
+    "info": "sensor_msgs/msg/CameraInfo", "depth/info": "sensor_msgs/msg/CameraInfo",
+    "depth": "sensor_msgs/msg/Image", "depth/compressed": "sensor_msgs/msg/CompressedImage",  # 16UC1 mm, PNG
+    "state": "surgebench_msgs/msg/ArmState",
+    "joints": "sensor_msgs/msg/JointState",
+    "pose": "geometry_msgs/msg/PoseStamped",
+    "pressure": "sensor_msgs/msg/FluidPressure", "setpoint": "sensor_msgs/msg/FluidPressure",
+    "command": "surgebench_msgs/msg/Command",
+    "events": "surgebench_msgs/msg/Event",
+    "clock": "surgebench_msgs/msg/ClockPair",
+    "tf": "tf2_msgs/msg/TFMessage", "force": "geometry_msgs/msg/Vector3Stamped",  # frames; the live estimate
+}

@@ -39,24 +39,10 @@ from drivers.threads import join_started
 from rig.errors import RecorderError
 from rig.record import messages as msgs
 from rig.record.clockonline import OnlineClock
+from rig.record.depth_codec import depth_messages, depth_metadata
 from rig.record.live_tee import LiveSink, Ros2TeeWriter
+from rig.record.messages import TOPIC_TYPES
 from rig.record.recover import marker_path
-
-#: Message type of each topic suffix the recorder writes.
-TOPIC_TYPES: dict[str, str] = {
-    "wrench": "geometry_msgs/msg/WrenchStamped",
-    "color": "sensor_msgs/msg/Image",
-    "color/compressed": "sensor_msgs/msg/CompressedImage",
-    "info": "sensor_msgs/msg/CameraInfo",
-    "state": "surgebench_msgs/msg/ArmState",
-    "joints": "sensor_msgs/msg/JointState",
-    "pose": "geometry_msgs/msg/PoseStamped",
-    "pressure": "sensor_msgs/msg/FluidPressure", "setpoint": "sensor_msgs/msg/FluidPressure",
-    "command": "surgebench_msgs/msg/Command",
-    "events": "surgebench_msgs/msg/Event",
-    "clock": "surgebench_msgs/msg/ClockPair",
-    "tf": "tf2_msgs/msg/TFMessage", "force": "geometry_msgs/msg/Vector3Stamped",  # frames; the live estimate
-}
 
 EVENTS_TOPIC = "/session/events"
 
@@ -107,7 +93,9 @@ class Recorder:
         online clock model (:class:`~rig.record.clockonline.OnlineClock`), whose raw pairs and fit go to
         ``/clock/<device>`` so a reader can refit offline.
     :param clock_latency_ns: known constant transport latency per device, subtracted from mapped times.
-    :param image_encoder: turns an ImageSample into (topic suffix, message dict); default raw rgb8.
+    :param image_encoder: turns an ImageSample into (topic suffix, message dict); default raw rgb8. A frame
+        with aligned depth (``meta["depth"]``) also gets ``depth`` (16UC1 mm; PNG if the encoder's
+        ``storage.depth_format`` says so) and ``depth/info`` (:mod:`rig.record.depth_codec`).
     :param compression: chunk compression, ``zstd`` (default), ``lz4`` or ``none``; raw 1080p30 video
         of real (noisy) scenes needs ``lz4`` or ``none`` on a 2-core machine (bench/bench_camera_storage.py).
     :param max_queue_bytes: bound on image bytes waiting for the writer; beyond it frames are dropped
@@ -267,9 +255,8 @@ class Recorder:
         """Route one driver sample to its topic(s); thread-safe, returns without waiting for I/O."""
         seq = int(sample.seq)
         t_log = self.anchor.to_utc(sample.t_host_ns)
-        host_side = isinstance(sample, CommandRecord | DeviceEvent) or (
-            isinstance(sample, PressureSample) and sample.kind == "setpoint")
-        if host_side:
+        if isinstance(sample, CommandRecord | DeviceEvent) or (isinstance(sample, PressureSample)
+                                                                and sample.kind == "setpoint"):  # fmt: skip
             t_cap = t_log  # host-side records: written, sent or noticed at host time
         elif self._capture_time is not None:
             t_cap = self.anchor.to_utc(self._capture_time(device, sample))
@@ -342,6 +329,18 @@ class Recorder:
         else:
             self._put(f"{base}/color", "color", lambda: msgs.image_msg(image, t_cap), t_log, t_cap, seq,
                       nbytes=image.nbytes)
+        depth_format = getattr(getattr(self._image_encoder, "storage", None), "depth_format", "raw")
+        try:
+            depth = depth_messages(sample, t_cap, depth_format)
+        except ValueError as exc:  # a malformed depth frame is counted; its colour frame is kept
+            self.dropped[f"{base}/depth"] += 1
+            self.encode_errors[f"{base}/depth"] += 1
+            self.last_encode_error = f"{base}/depth: {exc}"
+            depth = []
+        for suffix, build, nbytes in depth:  # aligned depth, if any
+            self._put(f"{base}/{suffix}", suffix, build, t_log, t_cap, seq, nbytes=nbytes)
+            if nbytes and f"{base}/{suffix}" not in self._late_metadata.get("depth", {}):
+                self._late_metadata.setdefault("depth", {})[f"{base}/{suffix}"] = depth_metadata(sample, f"{base}/{suffix}")
 
     def event(self, kind: str, detail: str = "", *, source: str = "session", t_host_ns: int | None = None) -> None:
         """Record a session event (phase boundary, fault, operator note) at host time ``t_host_ns``."""
@@ -387,9 +386,8 @@ class Recorder:
             self.dropped[topic] += 1
 
     def _release(self, item: _Item) -> None:
-        if item.nbytes:
-            with self._bytes_lock:
-                self._queued_bytes -= item.nbytes
+        with self._bytes_lock:
+            self._queued_bytes -= item.nbytes
 
     # ------------------------------------------------------------------ writer thread
     def _run(self) -> None:
@@ -434,8 +432,7 @@ class Recorder:
         if self._live is not None and not item.nbytes:  # frames went to the live view as they arrived
             self._live.offer(item.topic, item.schema, schema.data, data, item.log_time)
         self.counts[item.topic] += 1
-        if self._first_log is None:
-            self._first_log = item.log_time
+        self._first_log = item.log_time if self._first_log is None else self._first_log
         self._last_log = item.log_time
 
 
@@ -445,6 +442,4 @@ def _stringify(record: dict[str, Any]) -> dict[str, str]:
 
 
 def _why(exc: BaseException) -> str:
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror
-    return str(exc) or type(exc).__name__
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__

@@ -36,6 +36,7 @@ class PokeSessionConfig:
     :param ft_rate_hz, arm_rate_hz, pressure_rate_hz: stream rates.
     :param phantom: phantom parameters (size of the images, material, texture).
     :param seed: noise seed of the F/T twin.
+    :param camera_depth: the camera also records depth aligned to colour (``/camera/depth``, an L515's).
     :param timing: device name → timing model (clock offset, drift, latency, jitter, drops, reset)
         for timing-realistic twins; the models' constant latencies are handed to the recorder as known.
     """
@@ -55,6 +56,7 @@ class PokeSessionConfig:
     pressure_rate_hz: float = 50.0
     poke: bool = True
     seed: int = 0
+    camera_depth: bool = True
     phantom: PhantomConfig = field(default_factory=PhantomConfig)
     timing: dict[str, TimingModel] = field(default_factory=dict)
 
@@ -93,7 +95,7 @@ def run_poke_session(out: str | Path, config: PokeSessionConfig | None = None, *
     wall0 = time.perf_counter()
     world = SimWorld(cfg.phantom, render=True)
     timing = cfg.timing
-    camera = SimCamera(world, fps=cfg.fps, timing=timing.get("camera"))
+    camera = SimCamera(world, fps=cfg.fps, timing=timing.get("camera"), depth=cfg.camera_depth)
     ft = SimForceTorque(world, rate_hz=cfg.ft_rate_hz, seed=cfg.seed, timing=timing.get("ft"))
     arm = SimArm(world, rate_hz=cfg.arm_rate_hz, timing=timing.get("arm"))
     regulator = SimRegulator(world, rate_hz=cfg.pressure_rate_hz, timing=timing.get("regulator"))

@@ -31,6 +31,10 @@ COLUMNS: dict[str, tuple[str, ...]] = {
 }
 
 
+#: topics whose pixels stay on disk until asked for (colour, compressed images, depth)
+IMAGE_TOPIC_ENDINGS = ("/color", "/compressed", "/depth")
+
+
 def _values(schema: str, m: Any) -> list[float]:
     if schema == "geometry_msgs/msg/WrenchStamped":
         f, t = m.wrench.force, m.wrench.torque
@@ -141,7 +145,7 @@ class SessionReader:
         kept: list[tuple[Any, bool]] = []
 
         def keep(message: Any, channel: Any) -> None:  # images: times only, their pixels stay on disk
-            image = channel is not None and channel.topic.endswith(("/color", "/compressed"))
+            image = channel is not None and channel.topic.endswith(IMAGE_TOPIC_ENDINGS)
             kept.append((replace(message, data=b"") if image else message, image))
 
         found = scan(self.path, check_crcs=check_crcs, on_message=keep)
@@ -155,7 +159,7 @@ class SessionReader:
             schema = found.schema_of(message.channel_id)
             name = schema.name if schema is not None else ""
             rows = self._raw.setdefault(channel.topic, [])
-            if image or channel.topic.endswith(("/color", "/compressed")):
+            if image or channel.topic.endswith(IMAGE_TOPIC_ENDINGS):
                 rows.append((message.log_time, message.sequence, None, name))
                 continue
             decoded = self._decode(schema, channel, message)
@@ -245,6 +249,37 @@ class SessionReader:
             else:
                 img = cv2.imdecode(np.frombuffer(bytes(d.data), np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
             yield message.log_time, message.sequence, img
+
+    def iter_depth(self, topic: str = "/camera/depth") -> Iterator[tuple[int, int, np.ndarray]]:
+        """(log_time, seq, (H, W) uint16 depth in mm, 0 = no return) for each depth frame, decoded one at a time.
+
+        ``topic`` may be the raw 16UC1 ``/camera/depth`` or the PNG ``/camera/depth/compressed``.
+        """
+        from rig.record.depth_codec import decode_depth
+
+        if topic not in self._raw:
+            raise UserError(f"{self.path}: no depth topic {topic} (topics: {', '.join(self.topics)})")
+        for schema, _, message, d in self._messages([topic]):
+            yield message.log_time, message.sequence, decode_depth(schema.name, d)
+
+    def depth_topic(self, camera: str = "camera") -> str | None:
+        """The camera's depth topic (raw or PNG) when the session has one, else None."""
+        for topic in (f"/{camera}/depth", f"/{camera}/depth/compressed"):
+            if topic in self._raw:
+                return topic
+        return None
+
+    def match_frames(self, t_ns: np.ndarray, topic: str, *, max_gap_s: float = 0.02) -> np.ndarray:
+        """For each time in ``t_ns`` the index of the nearest frame on ``topic`` (e.g. the depth frame of
+        each colour frame), by offline capture time; -1 where none lies within ``max_gap_s``."""
+        cap, _ = self.frame_times(topic)
+        t = np.asarray(t_ns, np.int64)
+        if cap.size == 0:
+            return np.full(t.shape, -1, np.int64)
+        right = np.clip(np.searchsorted(cap, t), 0, cap.size - 1)
+        left = np.clip(right - 1, 0, cap.size - 1)
+        best = np.where(np.abs(cap[left] - t) <= np.abs(cap[right] - t), left, right)
+        return np.where(np.abs(cap[best] - t) <= max_gap_s * 1e9, best, -1).astype(np.int64)
 
     def align(self, t_ns: np.ndarray, streams: dict[str, str], *, max_gap_s: float = 0.05) -> Aligned:
         """Linearly interpolate each named stream (name → topic) at ``t_ns``; NaN across gaps > max_gap_s."""

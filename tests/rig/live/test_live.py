@@ -95,7 +95,8 @@ def test_foxglove_client_sees_the_files_topics_schemas_bytes_and_rates(watched):
     assert live["protocol"] in ("foxglove.sdk.v1", "foxglove.websocket.v1")
     assert live["errors"] == []  # every message decoded with its advertised schema
 
-    expected_topics = (set(channels) - {"/camera/color"}) | {"/camera/color/compressed"}
+    # the full-size frames stay in the file: colour goes live as JPEG, depth (600 kB a frame) not at all
+    expected_topics = (set(channels) - {"/camera/color", "/camera/depth"}) | {"/camera/color/compressed"}
     assert set(live["channels"]) == expected_topics
     for topic, ch in live["channels"].items():
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg", topic
@@ -229,7 +230,7 @@ def test_rig_live_replays_a_session_to_a_foxglove_client(watched, tmp_path):
     )
     channels, messages, _ = _file_messages(recorded)
     assert live["errors"] == []
-    assert set(live["channels"]) == (set(channels) - {"/camera/color"}) | {"/camera/color/compressed"}
+    assert set(live["channels"]) == (set(channels) - {"/camera/color", "/camera/depth"}) | {"/camera/color/compressed"}
     # it waited for the viewer: the file from its first message on, in order, byte for byte (the
     # very end may still be in the server's outbox when it stops)
     for topic, got in live["messages"].items():
@@ -239,7 +240,8 @@ def test_rig_live_replays_a_session_to_a_foxglove_client(watched, tmp_path):
     frames = [int(m["t"]) for m in live["messages"]["/camera/color/compressed"]]
     raw = [t for t, _ in messages["/camera/color"]]
     assert frames == raw[: len(frames)] and len(frames) >= len(raw) // 2
-    assert out.startswith(f"replayed {sum(len(m) for m in messages.values())} messages")
+    sent = sum(len(m) for topic, m in messages.items() if topic != "/camera/depth")  # depth stays in the file
+    assert out.startswith(f"replayed {sent} messages")
 
 
 @pytest.mark.slow

@@ -136,10 +136,14 @@ class ImageForce:
 
     :param uv: image-space force, shape (N, 2), px·N/m, u right and v **up**.
     :param force_cam_n: the force in the OpenCV camera frame (x right, y down, z forward), (N, 3), N.
+    :param n: the force along the camera ray through the contact, positive away from the camera (into the
+        tissue), times fx / Z: shape (N,), px·N/m, commensurate with ``uv`` (and with the estimator's n,
+        :mod:`surgemod.depth`); None where not computed.
     """
 
     uv: np.ndarray
     force_cam_n: np.ndarray
+    n: np.ndarray | None = None
 
     @property
     def u(self) -> np.ndarray:
@@ -224,7 +228,8 @@ def image_force(
     f = np.atleast_2d(np.asarray(force_cam_n, float))
     uv = f @ jac.T
     uv[:, 1] = -uv[:, 1]  # v up
-    return ImageForce(uv=uv, force_cam_n=f)
+    ray = point / np.linalg.norm(point)
+    return ImageForce(uv=uv, force_cam_n=f, n=(f @ ray) * k[0, 0] / depth_m)
 
 
 def contact_from_point(

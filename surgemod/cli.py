@@ -205,15 +205,12 @@ def _modes_args(p: argparse.ArgumentParser) -> None:
         help="organ mask: an image file (non-zero = organ) or a polygon x1,y1;x2,y2;...",
     )
     p.add_argument("--k", type=int, default=20, help="number of frequency bins kept (default 20)")
-    p.add_argument(
-        "--select",
-        choices=["bins", "peaks"],
-        default="bins",
-        help="first K bins, or the K strongest spectral peaks",
-    )
-    p.add_argument(
-        "--window", choices=["hann", "none"], default="hann", help="temporal window before the FFT"
-    )
+    p.add_argument("--select", choices=["bins", "peaks"], default="bins",
+                   help="first K bins, or the K strongest spectral peaks")  # fmt: skip
+    p.add_argument("--window", choices=["hann", "none"], default="hann", help="temporal window before the FFT")
+    p.add_argument("--no-depth", action="store_true",
+                   help="RGB-only modes (u, v) even when the session has depth; by default a session with "
+                   "/camera/depth gives RGB-D modes (u, v, w), and `estimate` then adds the normal force n")  # fmt: skip
     p.add_argument(
         "--full-fft", action="store_true", help="full FFT (memory O(N*T)) instead of the streaming K-bin DFT"
     )
@@ -233,6 +230,7 @@ def _modes_run(a: argparse.Namespace) -> int:
         robust=robust_from_args(a),
         streaming=not a.full_fft,
         backend=a.backend,
+        depth=False if a.no_depth else None,
     )
     clip = _load_input(a, auto_phase="natural")
     mask = parse_mask_arg(a.mask, clip.frame_hw, what="organ mask")
@@ -247,7 +245,8 @@ def _modes_run(a: argparse.Namespace) -> int:
         )
     _say(
         a,
-        f"{a.out}: {modes.n_modes} modes over {modes.n_pixels} px, {modes.freqs_hz.min():.3g}-{modes.freqs_hz.max():.3g} Hz",
+        f"{a.out}: {modes.n_modes} {'RGB-D (u, v, w)' if modes.has_depth else 'RGB (u, v)'} modes over "
+        f"{modes.n_pixels} px, {modes.freqs_hz.min():.3g}-{modes.freqs_hz.max():.3g} Hz",
     )
     return 0
 
@@ -296,7 +295,8 @@ def _estimate_args(p: argparse.ArgumentParser) -> None:
         "--out",
         type=out_file,
         required=True,
-        help="output CSV (t_ns,t_s,u,v,norm,reliable_fraction) plus a JSON sidecar (same name, .json) saying what they are",
+        help="output CSV (t_ns,t_s,u,v,norm,reliable_fraction; with RGB-D modes also n,norm3) plus a JSON "
+        "sidecar (same name, .json) saying what they are",
     )
 
 

@@ -15,6 +15,7 @@ Example (in memory):
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -45,6 +46,10 @@ class Clip:
     :param source_start: index of frame 0 in the lazy source (set by `slice`).
     :param damaged: damaged records of the source session that held frames or events, read around
         (``allow_damaged``); the CLI refuses a clip whose span they touch.
+    :param depth: depth aligned to the frames, (T, H, W) float32 m (0: no depth) or a lazy source like
+        ``frames``; None for an RGB-only clip.
+    :param fx_px: the camera's focal length in px (from its CameraInfo), which turns depth changes into
+        pixel-equivalent displacement; None when unknown.
     """
 
     frames: np.ndarray | FrameSource
@@ -55,6 +60,8 @@ class Clip:
     events: tuple[PhaseEvent, ...] = field(default=())
     source_start: int = 0
     damaged: tuple[DamagedSpan, ...] = ()
+    depth: np.ndarray | FrameSource | None = None
+    fx_px: float | None = None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_ns)
@@ -78,6 +85,23 @@ class Clip:
             object.__setattr__(self, "frame_hw", (int(f.shape[1]), int(f.shape[2])))
         elif self.frame_hw is None:
             raise InputFileError(self.source, "a lazy clip needs frame_hw")
+        if isinstance(self.depth, np.ndarray) and self.depth.shape != (len(t), *self.frame_hw):
+            raise InputFileError(self.source, f"depth must be (T, H, W) = {(len(t), *self.frame_hw)}, "
+                                              f"got {self.depth.shape}")  # fmt: skip
+
+    @property
+    def has_depth(self) -> bool:
+        """True when the clip carries depth aligned to its frames (an RGB-D camera's)."""
+        return self.depth is not None
+
+    def iter_depth(self) -> Iterator[np.ndarray]:
+        """Yield the T depth frames in order, each (H, W) float32 m (0: none); nothing for an RGB-only clip."""
+        if self.depth is None:
+            return
+        if isinstance(self.depth, np.ndarray):
+            yield from self.depth.astype(np.float32, copy=False)
+            return
+        yield from itertools.islice(self.depth(self.source_start, self.source_start + self.n_frames), self.n_frames)
 
     @classmethod
     def from_array(
@@ -131,6 +155,8 @@ class Clip:
                 source=self.source,
                 events=events,
                 damaged=self.damaged,
+                depth=self.depth[start:stop] if isinstance(self.depth, np.ndarray) else self.depth,
+                fx_px=self.fx_px,
             )
         return Clip(
             frames=self.frames,
@@ -141,6 +167,8 @@ class Clip:
             events=events,
             source_start=self.source_start + start,
             damaged=self.damaged,
+            depth=self.depth,
+            fx_px=self.fx_px,
         )
 
     def select_time(self, start_s: float | None = None, end_s: float | None = None) -> Clip:
@@ -243,6 +271,8 @@ def load_session(path: str | Path, *, topic: str | None = None, allow_damaged: b
         source=str(path),
         events=index.events,
         damaged=index.damaged,
+        depth=index.iter_depth if index.depth_topic else None,
+        fx_px=index.fx_px,
     )
 
 

@@ -1,7 +1,9 @@
 """Rest-relative displacement of the organ-mask pixels, frame by frame: flow → filtering → mask.
 
 This is x_t ∈ R^{2N} of estimator.md §1 (u of the N mask pixels, then v; u right, v up, px),
-produced lazily so that neither the flow nor x is ever held for the whole clip.
+produced lazily so that neither the flow nor x is ever held for the whole clip. With ``depth`` on an
+RGB-D clip it is x_t ∈ R^{3N}: u, v, then w, the change of depth at each tracked point in
+pixel-equivalent units (:mod:`surgemod.depth`; positive away from the camera, into the tissue).
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import cv2
 import numpy as np
 
 from surgemod.clip import Clip
+from surgemod.depth import depth_displacement
+from surgemod.errors import InputFileError
 from surgemod.filtering import FilterConfig, contrast_weight, masked_vector, normalized_convolution
 from surgemod.flow import FlowConfig, ToolMask, iter_flow
 from surgemod.masks import check_mask
@@ -25,7 +29,8 @@ __all__ = ["DisplacementFrame", "iter_displacements"]
 class DisplacementFrame:
     """One frame's filtered, masked displacement.
 
-    :param x: ndarray, shape (2N,), float32, px: u of the mask pixels then v (v up).
+    :param x: ndarray, shape (2N,) or, with depth, (3N,), float32, px: u of the mask pixels, then v (v up),
+        then w (into the tissue).
     :param reliable_fraction: share of mask pixels that passed the reliability tests.
     :param frame: ndarray, shape (H, W, 3), uint8 RGB: the frame itself (for overlays).
     :param shift_px: the global (dx right, dy down) translation removed from the flow, px (zero when off).
@@ -51,13 +56,16 @@ def iter_displacements(
     progress: bool = False,
     robust: RobustConfig | None = None,
     reference: np.ndarray | None = None,
+    depth: bool = False,
 ) -> Iterator[DisplacementFrame]:
     """Yield x_t for every frame of the clip (frame 0 is the rest reference, x_0 = 0 up to filtering).
 
     With ``robust`` (default :class:`RobustConfig`: on) specular highlights are unreliable and the
     median translation of the ``reference`` region ((H, W) bool, default the organ mask) is removed.
+    With ``depth`` (the clip must carry depth and the camera's ``fx_px``) x_t has the third component w.
     """
     assert clip.frame_hw is not None
+    depths = _depth_frames(clip) if depth else None
     mask = check_mask(mask, clip.frame_hw, what="organ mask")
     filtering = filtering or FilterConfig()
     robust = robust or RobustConfig()
@@ -86,14 +94,60 @@ def iter_displacements(
         certainty = weight * reliable
         uv = np.stack([flow_px[..., 0], -flow_px[..., 1]])  # u right, v up
         uv = normalized_convolution(uv, certainty, sigma_px=filtering.sigma_px, eps_rel=filtering.eps_rel)
+        x = masked_vector(uv, flat)
+        if depths is not None:
+            x = np.concatenate([x, _w_component(next(depths), ff, moved, region & reliable, certainty, flat,
+                                                filtering, robust)])  # fmt: skip
         yield DisplacementFrame(
             index=ff.index,
-            x=masked_vector(uv, flat),
+            x=x,
             reliable_fraction=float(reliable.ravel()[flat].mean()),
             frame=ff.frame,
             shift_px=shift,
             reliable_px=reliable.ravel()[flat],
         )
+
+
+class _DepthFrames:
+    """The clip's depth frames in step with its flow frames; the reference one kept for every w."""
+
+    def __init__(self, clip: Clip):
+        self.frames = clip.iter_depth()
+        self.fx_px = float(clip.fx_px)  # type: ignore[arg-type]
+        self.reference: np.ndarray | None = None
+
+    def __next__(self) -> tuple[np.ndarray, np.ndarray, float]:
+        z = next(self.frames, None)
+        if z is None:
+            raise InputFileError("depth", "the clip has fewer depth frames than colour frames")
+        self.reference = z if self.reference is None else self.reference
+        return z, self.reference, self.fx_px
+
+
+def _depth_frames(clip: Clip) -> _DepthFrames:
+    if not clip.has_depth:
+        raise InputFileError(clip.source, "RGB-D displacement needs depth aligned to the frames; this clip has none "
+                                          "(record with depth, or estimate RGB-only)")  # fmt: skip
+    if not clip.fx_px or clip.fx_px <= 0:
+        raise InputFileError(clip.source, "RGB-D displacement needs the camera's focal length (a CameraInfo on the "
+                                          "camera's info topic); none was found")  # fmt: skip
+    return _DepthFrames(clip)
+
+
+def _w_component(depth: tuple[np.ndarray, np.ndarray, float], ff, moved: list[tuple[float, float]],
+                 usable: np.ndarray, certainty: np.ndarray, flat: np.ndarray, filtering: FilterConfig,
+                 robust: RobustConfig) -> np.ndarray:  # fmt: skip
+    """w of the mask pixels (N,) for one flow frame: depth change at the tracked point, rigid part removed."""
+    z_t, z_0, fx = depth
+    shift = moved[ff.index] if robust.global_motion and ff.index < len(moved) else (0.0, 0.0)
+    w, valid = depth_displacement(z_t, z_0, ff.flow, fx_px=fx, camera_shift_px=shift)
+    if robust.global_motion and ff.index > 0:  # the tissue moving as one body along the ray: not a deformation
+        idx = np.flatnonzero((usable & valid).ravel())
+        if idx.size >= robust.min_reference_px:
+            w = np.where(valid, w - np.float32(np.median(w.ravel()[idx])), np.float32(0.0))
+    filled = normalized_convolution(w[None], certainty * valid, sigma_px=filtering.sigma_px,
+                                    eps_rel=filtering.eps_rel)  # fmt: skip
+    return filled[0].ravel()[flat].astype(np.float32, copy=False)
 
 
 def _stabilised(clip: Clip, stabiliser: Stabiliser, tool_mask: ToolMask | None, robust: RobustConfig,

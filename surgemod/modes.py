@@ -83,8 +83,9 @@ def check_clip_length(n_frames: int, k: int) -> None:
 class ModeBasis:
     """Orthonormal image-space mode shapes over an organ mask.
 
-    :param phi: ndarray, shape (2N, M), float32: columns orthonormal; rows u of the N mask pixels
-        (row-major) then v (u right, v up), px per unit modal coordinate.
+    :param phi: ndarray, shape (2N, M) or (3N, M), float32: columns orthonormal; rows u of the N mask
+        pixels (row-major), then v (u right, v up), then, for an RGB-D basis, w (into the tissue,
+        :mod:`surgemod.depth`), px per unit modal coordinate.
     :param mask: ndarray, shape (H, W), bool: the organ mask.
     :param bins: ndarray, shape (M,), int: rFFT bin of each column.
     :param freqs_hz: ndarray, shape (M,): f_k = bin·fps/T of each column.
@@ -109,17 +110,29 @@ class ModeBasis:
 
     def __post_init__(self) -> None:
         n = int(self.mask.sum())
-        if self.phi.ndim != 2 or self.phi.shape[0] != 2 * n:
+        if self.phi.ndim != 2 or self.phi.shape[0] not in (2 * n, 3 * n):
             raise ModesFileError(
-                f"phi has shape {self.phi.shape}, expected (2·{n}, M) for a mask of {n} pixels"
+                f"phi has shape {self.phi.shape}, expected (2·{n}, M) or, with depth, (3·{n}, M) for a mask "
+                f"of {n} pixels"
             )
+        object.__setattr__(self, "_n", n)
         if len(self.bins) != self.phi.shape[1] or len(self.freqs_hz) != self.phi.shape[1]:
             raise ModesFileError("bins/freqs_hz do not match the number of mode columns")
 
     @property
     def n_pixels(self) -> int:
         """N, the number of mask pixels."""
-        return self.phi.shape[0] // 2
+        return self._n  # type: ignore[attr-defined]
+
+    @property
+    def channels(self) -> int:
+        """Displacement components per pixel: 2 (u, v) or, for an RGB-D basis, 3 (u, v, w)."""
+        return self.phi.shape[0] // self.n_pixels
+
+    @property
+    def has_depth(self) -> bool:
+        """True for an RGB-D basis (rows u, v and w): estimating with it needs depth, and gives n."""
+        return self.channels == 3
 
     @property
     def n_modes(self) -> int:

@@ -78,7 +78,7 @@ def render_texture_video(
     system = roi_system(modes, roi.pixels_in(modes.mask), area_px=roi.area_px) if roi is not None else None
     x_roi = np.zeros((clip.n_frames, len(system.rows)), np.float32) if system is not None else None
     for d in iter_displacements(clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
-                                progress=progress, robust=config.robust):  # fmt: skip
+                                progress=progress, robust=config.robust, depth=modes.has_depth):  # fmt: skip
         i = d.index
         tex = solver.frame(
             d.x,
@@ -91,7 +91,7 @@ def render_texture_video(
             x_roi[i] = d.x[system.rows]
     if contact is None and system is not None and x_roi is not None and roi is not None:
         cf = solve_contact_force(x_roi, system, fps=clip.fps, config=config.solve, backend=be)
-        u, v = smoothed_force(cf.u, cf.v, config.robust, clip.fps)  # as estimate_forces gives them
+        u, v, _ = smoothed_force(cf.u, cf.v, config.robust, clip.fps)  # as estimate_forces gives them
         contact = ForceResult(
             t_ns=clip.t_ns.copy(),
             u=u,

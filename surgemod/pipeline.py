@@ -22,7 +22,7 @@ import numpy as np
 from surgemod.backend import get_backend
 from surgemod.clip import Clip
 from surgemod.displacement import iter_displacements
-from surgemod.errors import ClipTooShortError, ConfigError, MaskSizeError, NoMotionError
+from surgemod.errors import ClipTooShortError, ConfigError, InputFileError, MaskSizeError, NoMotionError
 from surgemod.filtering import FilterConfig
 from surgemod.flow import FlowConfig, ToolMask, check_raft_available
 from surgemod.masks import Roi, check_mask
@@ -48,6 +48,8 @@ class ModesPipelineConfig:
     :param backend: "numpy", "torch" or "auto" (torch on a CUDA GPU when present).
     :param robust: camera motion and highlights removed from the flow (on by default; the estimate
         step should use the same).
+    :param depth: an RGB-D basis (u, v and w, :mod:`surgemod.depth`): None (default) when the clip carries
+        depth and the camera's focal length, True to require it, False for an RGB-only basis.
     """
 
     modes: ModeConfig = field(default_factory=ModeConfig)
@@ -56,6 +58,7 @@ class ModesPipelineConfig:
     robust: RobustConfig = field(default_factory=RobustConfig)
     streaming: bool = True
     backend: str = "numpy"
+    depth: bool | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in ("numpy", "torch", "auto"):
@@ -100,9 +103,10 @@ def compute_modes(
     check_clip_length(clip.n_frames, config.modes.k)  # before any flow is computed
     _check_flow(config.flow)
     be = get_backend(config.backend)
-    n_dof = 2 * int(mask.sum())
+    depth = bool(clip.has_depth and clip.fx_px) if config.depth is None else config.depth
+    n_dof = (3 if depth else 2) * int(mask.sum())
     stream = iter_displacements(clip, mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
-                                progress=progress, robust=config.robust)  # fmt: skip
+                                progress=progress, robust=config.robust, depth=depth)  # fmt: skip
     if config.streaming:
         acc = StreamingModes(
             n_frames=clip.n_frames, n_dof=n_dof, fps=clip.fps, config=config.modes, backend=be
@@ -165,6 +169,8 @@ class ForceResult:
     :param roi_reliable_fraction: ndarray, shape (T,): share of the ROI's pixels with reliable flow (the
         tool, highlights and failed flow are not: their displacement is filled in from around them).
     :param lowpass_hz: cut-off of the causal low-pass u and v went through, Hz; None: unsmoothed.
+    :param n: ndarray, shape (T,), or None: the force along the camera ray, positive into the tissue, from an
+        RGB-D basis (None for RGB-only input: absent, not zero). :param norm3: sqrt(u² + v² + n²) or None.
     """
 
     t_ns: np.ndarray
@@ -182,6 +188,8 @@ class ForceResult:
     shift_px: np.ndarray | None = None
     roi_reliable_fraction: np.ndarray | None = None
     lowpass_hz: float | None = None
+    n: np.ndarray | None = None
+    norm3: np.ndarray | None = None
 
     def warnings(self) -> list[str]:
         """What a user should know before trusting the force: a ROI the masks mostly hid."""
@@ -194,7 +202,8 @@ class ForceResult:
         return out
 
     def write_csv(self, path: str | Path) -> Path:
-        """A plain CSV (header first: t_ns,t_s,u,v,norm,reliable_fraction) and a JSON sidecar beside it.
+        """A plain CSV (header first: t_ns,t_s,u,v,norm,reliable_fraction; then n,norm3 from an RGB-D basis)
+        and a JSON sidecar beside it.
 
         The sidecar (``forces.csv`` → ``forces.json``) says what the columns are: source, method, ROI,
         fps, axes and units, so the CSV itself opens in ``pandas.read_csv`` or ``csv.DictReader`` with
@@ -202,20 +211,16 @@ class ForceResult:
         """
         path = Path(path)
         t0 = int(self.t_ns[0])
+        rgbd = self.n is not None and self.norm3 is not None
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(FORCE_COLUMNS)
+            w.writerow(FORCE_COLUMNS + (DEPTH_COLUMNS if rgbd else ()))
             for i in range(len(self.t_ns)):
-                w.writerow(
-                    [
-                        int(self.t_ns[i]),
-                        f"{(int(self.t_ns[i]) - t0) / 1e9:.9f}",
-                        f"{self.u[i]:.9g}",
-                        f"{self.v[i]:.9g}",
-                        f"{self.norm[i]:.9g}",
-                        f"{self.reliable_fraction[i]:.4f}",
-                    ]
-                )
+                row = [int(self.t_ns[i]), f"{(int(self.t_ns[i]) - t0) / 1e9:.9f}", f"{self.u[i]:.9g}",
+                       f"{self.v[i]:.9g}", f"{self.norm[i]:.9g}", f"{self.reliable_fraction[i]:.4f}"]  # fmt: skip
+                if rgbd:
+                    row += [f"{self.n[i]:.9g}", f"{self.norm3[i]:.9g}"]  # type: ignore[index]
+                w.writerow(row)
         sidecar = path.with_suffix(".json")
         sidecar.write_text(json.dumps(self.describe(), indent=2) + "\n", encoding="utf-8")
         return sidecar
@@ -236,14 +241,21 @@ class ForceResult:
                 "v": "image-space force, v up (arbitrary units)",
                 "norm": "sqrt(u^2 + v^2)",
                 "reliable_fraction": "share of organ-mask pixels with reliable flow",
+                **({} if self.n is None else {
+                    "n": "force along the camera ray, positive into the tissue (RGB-D; same units as u and v)",
+                    "norm3": "sqrt(u^2 + v^2 + n^2)"}),
             },
+            "depth": self.n is not None,
             "lowpass_hz": self.lowpass_hz,
-            "note": "out-of-plane force is invisible to 2D flow"
-            + ("" if self.lowpass_hz is None else f"; u and v passed a causal low-pass at {self.lowpass_hz:g} Hz"),
-        }
+            "note": ("the normal force n comes from the change of depth at each tracked point" if self.n is not None
+                     else "out-of-plane force is invisible to 2D flow (RGB-only input: no n column)")
+            + ("" if self.lowpass_hz is None else f"; the force passed a causal low-pass at {self.lowpass_hz:g} Hz"),
+        }  # fmt: skip
 
 
 FORCE_COLUMNS = ("t_ns", "t_s", "u", "v", "norm", "reliable_fraction")
+#: the columns an RGB-D basis adds
+DEPTH_COLUMNS = ("n", "norm3")
 
 
 def read_forces_csv(path: str | Path) -> dict[str, np.ndarray]:
@@ -287,7 +299,10 @@ def estimate_forces(
     rel = np.empty(clip.n_frames)
     shift = np.zeros((clip.n_frames, 2))
     roi_rel = np.ones(clip.n_frames)
-    roi_px_idx = system.rows[: len(system.rows) // 2]  # u rows = the ROI pixels' positions in the mask
+    roi_px_idx = system.rows[: system.n_pixels]  # u rows = the ROI pixels' positions in the mask
+    if modes.has_depth and not (clip.has_depth and clip.fx_px):
+        raise InputFileError(clip.source, "the modes are RGB-D (u, v, w) but this clip has no depth (or no "
+                                          "CameraInfo): record it with depth, or compute RGB-only modes")  # fmt: skip
     phi = np.ascontiguousarray(modes.phi, np.float32) if need_q else None
     buf: list[np.ndarray] = []  # C: project frames in batches (one matrix product per 64 frames)
 
@@ -298,7 +313,8 @@ def estimate_forces(
 
     reference = reference_region(modes.mask, roi_px, min_px=config.robust.min_reference_px)
     stream = iter_displacements(clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
-                                progress=progress, robust=config.robust, reference=reference)  # fmt: skip
+                                progress=progress, robust=config.robust, reference=reference,
+                                depth=modes.has_depth)  # fmt: skip
     for d in stream:
         x_roi[d.index] = d.x[system.rows]
         rel[d.index] = d.reliable_fraction
@@ -313,8 +329,10 @@ def estimate_forces(
     cf = solve_contact_force(
         x_roi, system, fps=clip.fps, config=config.solve, q_full=q, backend=be, progress=progress
     )
-    u, v = smoothed_force(cf.u, cf.v, config.robust, clip.fps)
+    u, v, n = smoothed_force(cf.u, cf.v, config.robust, clip.fps, n=cf.n)
     return ForceResult(
+        n=n,
+        norm3=None if n is None else np.sqrt(u * u + v * v + n * n),
         t_ns=clip.t_ns.copy(),
         u=u,
         v=v,
@@ -326,23 +344,24 @@ def estimate_forces(
         source=clip.source,
         q_pred=cf.q_pred,
         g=cf.g,
-        roi_mean=_roi_mean(x_roi) + shift * [1.0, -1.0],  # the shift back in (v up): the flow as computed
+        roi_mean=_roi_mean(x_roi, system.n_pixels) + shift * [1.0, -1.0],  # the shift back in (v up): the flow as computed
         shift_px=shift,
         roi_reliable_fraction=roi_rel,
         lowpass_hz=None if force_lowpass(config.robust, clip.fps) is None else config.robust.lowpass_hz,
     )
 
 
-def smoothed_force(u: np.ndarray, v: np.ndarray, robust: RobustConfig, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """(u, v) through the robust config's causal low-pass (:func:`surgemod.robust.force_lowpass`), or as they are."""
+def smoothed_force(u: np.ndarray, v: np.ndarray, robust: RobustConfig, fps: float, *,
+                   n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:  # fmt: skip
+    """(u, v, n) through the robust config's causal low-pass (:func:`surgemod.robust.force_lowpass`), or as they are."""
     lowpass = force_lowpass(robust, fps)
     if lowpass is None:
-        return u, v
-    uv = lowpass(np.stack([u, v], axis=1))
-    return uv[:, 0], uv[:, 1]
+        return u, v, n
+    uvn = lowpass(np.stack([u, v] if n is None else [u, v, n], axis=1))
+    return uvn[:, 0], uvn[:, 1], (None if n is None else uvn[:, 2])
 
 
-def _roi_mean(x_roi: np.ndarray) -> np.ndarray:
-    """(T, 2) mean u and v of the ROI rows (the first half of the rows are u, the second v)."""
-    p = x_roi.shape[1] // 2
+def _roi_mean(x_roi: np.ndarray, n_roi: int) -> np.ndarray:
+    """(T, 2) mean u and v of the ROI rows (the first ``n_roi`` rows are u, the next v; w, if any, after)."""
+    p = n_roi
     return np.stack([x_roi[:, :p].mean(axis=1), x_roi[:, p:].mean(axis=1)], axis=1).astype(np.float64)

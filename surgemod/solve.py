@@ -136,8 +136,9 @@ def compliance_inverse(b: np.ndarray, y: np.ndarray, *, rcond: float, residual: 
 class RoiSystem:
     """The ROI rows of the basis, factored once per ROI.
 
-    :param rows: ndarray, shape (2P,), int: rows of x (and Φ) that belong to the ROI (u rows, then v).
-    :param b: ndarray, shape (2P, K), float64: B = SΦ.
+    :param rows: ndarray, shape (CP,), int: rows of x (and Φ) that belong to the ROI (u rows, then v, then
+        for an RGB-D basis w; C = ``channels``).
+    :param b: ndarray, shape (CP, K), float64: B = SΦ.
     :param roi_flat_idx: ndarray, shape (P,), int: row-major pixel index of each ROI pixel.
     :param area_px: w·h of the ROI's bounding box (paper eq. 9 normaliser).
     """
@@ -147,6 +148,7 @@ class RoiSystem:
     roi_flat_idx: np.ndarray
     area_px: float
     omega: np.ndarray
+    channels: int = 2
 
     @property
     def n_pixels(self) -> int:
@@ -161,8 +163,9 @@ def roi_system(modes: ModeBasis, roi_pixels: np.ndarray, *, area_px: float | Non
     pos = np.searchsorted(flat, roi_flat)
     ok = (pos < len(flat)) & (flat[np.minimum(pos, len(flat) - 1)] == roi_flat)
     pos, roi_flat = pos[ok], roi_flat[ok]
-    rows = np.concatenate([pos, pos + modes.n_pixels])
+    rows = np.concatenate([pos + c * modes.n_pixels for c in range(modes.channels)])
     return RoiSystem(
+        channels=modes.channels,
         rows=rows,
         b=modes.phi[rows].astype(np.float64),
         roi_flat_idx=roi_flat,
@@ -200,6 +203,7 @@ class ContactForce:
     """Contact force per frame in image space (u right, v up), arbitrary units.
 
     :param u: ndarray, shape (T,). :param v: ndarray, shape (T,). :param norm: sqrt(u² + v²), (T,).
+    :param n: ndarray, shape (T,), or None: along the camera ray, positive into the tissue (RGB-D bases only).
     :param q_pred: ndarray, shape (T, K) or None: B's predicted modal state (for force textures).
     :param g: ndarray, shape (T, K) or None: C's modal forces (for force textures).
     """
@@ -210,13 +214,14 @@ class ContactForce:
     method: str
     q_pred: np.ndarray | None = None
     g: np.ndarray | None = None
+    n: np.ndarray | None = None
 
 
-def _sum_vectors(n_roi: int) -> np.ndarray:
-    """(2P, 2): columns select the u rows and the v rows."""
-    ones = np.zeros((2 * n_roi, 2))
-    ones[:n_roi, 0] = 1.0
-    ones[n_roi:, 1] = 1.0
+def _sum_vectors(n_roi: int, channels: int = 2) -> np.ndarray:
+    """(CP, C): columns select the u rows, the v rows (and the w rows)."""
+    ones = np.zeros((channels * n_roi, channels))
+    for c in range(channels):
+        ones[c * n_roi : (c + 1) * n_roi, c] = 1.0
     return ones
 
 
@@ -241,7 +246,7 @@ def solve_contact_force(
     t = len(x_roi)
     dt = 1.0 / fps
     b = system.b
-    ones = _sum_vectors(system.n_pixels)
+    ones = _sum_vectors(system.n_pixels, system.channels)
     xb = be.asarray(x_roi, "float64")
 
     chunk = 1024
@@ -278,10 +283,10 @@ def solve_contact_force(
             if config.method == "disp":
                 sums = xa
             elif config.method == "vel":
-                sums = xa - np.vstack([np.zeros((1, 2)), xa[:-1]])
+                sums = xa - np.vstack([np.zeros((1, xa.shape[1])), xa[:-1]])
             else:
-                prev = np.vstack([np.zeros((1, 2)), xa[:-1]])
-                prev2 = np.vstack([np.zeros((2, 2)), xa[:-2]])
+                prev = np.vstack([np.zeros((1, xa.shape[1])), xa[:-1]])
+                prev2 = np.vstack([np.zeros((2, xa.shape[1])), xa[:-2]])
                 sums = xa - 2.0 * prev + prev2
     else:  # C
         if q_full is None:
@@ -289,8 +294,9 @@ def solve_contact_force(
         g = modal_forces(q_full, system.omega, fps=fps, config=config)
         sums = g @ (b.T @ ones)  # Σ_ROI f = 1ᵀ B g
     uu, vv = sums[:, 0] / system.area_px, sums[:, 1] / system.area_px
+    nn = sums[:, 2] / system.area_px if system.channels == 3 else None
     assert len(uu) == t
-    return ContactForce(u=uu, v=vv, norm=np.hypot(uu, vv), method=config.method, q_pred=q_pred, g=g)
+    return ContactForce(u=uu, v=vv, norm=np.hypot(uu, vv), method=config.method, q_pred=q_pred, g=g, n=nn)
 
 
 def _b_recursion(
@@ -301,7 +307,7 @@ def _b_recursion(
     q = np.zeros(k)
     qd = np.zeros(k)
     q_pred_all = np.zeros((t, k))
-    sums = np.zeros((t, 2))
+    sums = np.zeros((t, ax.shape[1]))
     e, gam = step.e, step.gamma
     for i in tqdm(
         range(1, t), desc="solve B", unit="frame", disable=not progress

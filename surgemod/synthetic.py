@@ -108,6 +108,8 @@ class SyntheticSession:
     :param contact_xy: (x, y) pixel position of the pushed node.
     :param natural_disp, interaction_disp: ndarray, shape (T, ny·nx·2): true node displacements (px).
     :param interp: sparse (H·W, ny·nx) bilinear node-to-pixel interpolation.
+    :param force_n: ndarray, shape (T_int,), or None: the applied force along the camera ray, positive into
+        the tissue (perspective surfaces only), in the units of ``force_uv``.
     """
 
     natural: Clip
@@ -122,6 +124,7 @@ class SyntheticSession:
     natural_disp: np.ndarray
     interaction_disp: np.ndarray
     interp: sparse.csr_matrix
+    force_n: np.ndarray | None = None
 
     def true_displacement(self, node_disp: np.ndarray) -> np.ndarray:
         """Exact masked displacement x_t (T, 2N) (u rows then v rows, px) of node displacements (T, ny·nx·2)."""
@@ -255,6 +258,21 @@ def _render(
         my = ys + v_all[:, t].reshape(h, w)  # v up: the source lies below when v > 0
         frames[t] = cv2.remap(texture, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
     return frames
+
+
+def _render_scalar(values: np.ndarray, node_disp: np.ndarray, interp: sparse.csr_matrix,
+                   cfg: LatticeConfig) -> np.ndarray:  # fmt: skip
+    """A per-node scalar (T, ny·nx) (e.g. depth) spread to pixels and warped like :func:`_render`: (T, H, W) float32."""
+    h, w = cfg.image_hw
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    field = np.asarray(interp @ values.T, np.float32)  # (H·W, T)
+    u_all = np.asarray(interp @ node_disp[:, 0::2].T, np.float32)
+    v_all = np.asarray(interp @ node_disp[:, 1::2].T, np.float32)
+    out = np.empty((len(values), h, w), np.float32)
+    for t in range(len(values)):
+        mx, my = xs - u_all[:, t].reshape(h, w), ys + v_all[:, t].reshape(h, w)
+        out[t] = cv2.remap(field[:, t].reshape(h, w), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return out
 
 
 def make_synthetic(config: LatticeConfig | None = None, *, seed: int = 0) -> SyntheticSession:

@@ -25,7 +25,7 @@ divided by f, so it is in the units of the in-plane force.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -40,6 +40,7 @@ from surgemod.synthetic import (
     _integrate,
     _interpolation,
     _render,
+    _render_scalar,
     _stiffness,
     poke_profile,
     speckle_texture,
@@ -59,6 +60,12 @@ class SurfaceConfig:
         into the tissue has w < 0.
     :param natural: "normal" (natural motion forces only the w dofs: a pumped organ) or "all".
     :param w_stiffness: spring constant of the out-of-plane lattice relative to the in-plane one.
+    :param poke_peak_w_px: scale the poke so its largest out-of-plane node displacement is this (px); None
+        (default): its largest image-plane one is ``lattice.poke_peak_px`` (a normal push seen nearly
+        head-on, large ``focal_px``, hardly moves in the image: scale it by w instead).
+    :param depth_m: the surface's range in metres; > 0 gives both clips depth aligned to the frames (an
+        RGB-D camera's, exact) and ``fx_px = focal_px``, so a point moving by w px towards the camera is
+        w·depth_m/focal_px m nearer. 0 (default): RGB-only clips.
     """
 
     lattice: LatticeConfig = field(default_factory=LatticeConfig)
@@ -66,6 +73,8 @@ class SurfaceConfig:
     poke_force: tuple[float, float, float] = (0.0, 0.0, -1.0)
     natural: Literal["normal", "all"] = "normal"
     w_stiffness: float = 1.0
+    poke_peak_w_px: float | None = None
+    depth_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.focal_px > 0:
@@ -76,6 +85,8 @@ class SurfaceConfig:
             raise ConfigError("surface.natural", self.natural, "one of normal, all")
         if not self.w_stiffness > 0:
             raise ConfigError("surface.w_stiffness", self.w_stiffness, "> 0")
+        if not self.depth_m >= 0:
+            raise ConfigError("surface.depth_m", self.depth_m, ">= 0 m (0: no depth)")
 
 
 def surface_stiffness(cfg: SurfaceConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -149,13 +160,16 @@ def make_surface_synthetic(config: SurfaceConfig | None = None, *, seed: int = 0
     dt, sub = 1.0 / lat.fps, lat.substeps
     forced = free >= 2 * n if cfg.natural == "normal" else np.ones(len(free), bool)
 
-    def natural_motion(n_frames: int, rms_px: float) -> np.ndarray:
+    def natural_motion(n_frames: int, rms_px: float) -> tuple[np.ndarray, np.ndarray]:
+        """(image-plane node displacement (T, 2n), out-of-plane w (T, n)) px."""
         white = rng.standard_normal((n_frames * sub, len(free))) * forced[None, :]
         smooth = gaussian_filter1d(white, sigma=0.5 * sub, axis=0)
-        disp = _integrate(omega, lat.xi, smooth @ vec, dt, sub) @ (to_image @ modes_3d).T
-        return disp * (rms_px / (np.sqrt(np.mean(disp**2)) + 1e-300))
+        disp3 = _integrate(omega, lat.xi, smooth @ vec, dt, sub) @ modes_3d.T
+        disp = disp3 @ to_image.T
+        scale = rms_px / (np.sqrt(np.mean(disp**2)) + 1e-300)
+        return disp * scale, disp3[:, 2 * n :] * scale
 
-    nat = natural_motion(lat.n_natural, lat.natural_rms_px)
+    nat, nat_w = natural_motion(lat.n_natural, lat.natural_rms_px)
     ci, cj = lat.contact_node or (lat.nx // 2, lat.ny // 2)
     node = cj * lat.nx + ci
     direction = np.asarray(cfg.poke_force, float) / np.linalg.norm(cfg.poke_force)
@@ -167,12 +181,17 @@ def make_surface_synthetic(config: SurfaceConfig | None = None, *, seed: int = 0
     f_sub[:, [2 * node, 2 * node + 1, 2 * n + node]] = (
         poke_profile(t_sub, pokes, ramp_s=ramp, hold_s=hold)[:, None] * direction
     )
-    poke = _integrate(omega, lat.xi, f_sub[:, free] @ vec, dt, sub) @ (to_image @ modes_3d).T
+    poke3 = _integrate(omega, lat.xi, f_sub[:, free] @ vec, dt, sub) @ modes_3d.T
+    poke = poke3 @ to_image.T
     # the largest image displacement of any node (a vertical push at the image centre does not move its own node)
-    gain = lat.poke_peak_px / (np.max(np.hypot(poke[:, 0::2], poke[:, 1::2])) + 1e-300)
-    poke *= gain
+    if cfg.poke_peak_w_px is None:
+        gain = lat.poke_peak_px / (np.max(np.hypot(poke[:, 0::2], poke[:, 1::2])) + 1e-300)
+    else:
+        gain = cfg.poke_peak_w_px / (np.max(np.abs(poke3[:, 2 * n :])) + 1e-300)
+    poke, poke_w = poke * gain, poke3[:, 2 * n :] * gain
     if lat.background_rms_px > 0:
-        poke = poke + natural_motion(lat.n_interaction, lat.background_rms_px)
+        bg, bg_w = natural_motion(lat.n_interaction, lat.background_rms_px)
+        poke, poke_w = poke + bg, poke_w + bg_w
     a = poke_profile(np.arange(lat.n_interaction) * dt, pokes, ramp_s=ramp, hold_s=hold) * gain
     contact = (float(node_xy[cj, ci, 0]), float(node_xy[cj, ci, 1]))
     force_uv = projected_force(cfg, a[:, None] * direction[None, :], contact)
@@ -180,11 +199,18 @@ def make_surface_synthetic(config: SurfaceConfig | None = None, *, seed: int = 0
     texture = speckle_texture(seed + 1, (h, w), blob_px=lat.blob_px)
     mask = np.zeros((h, w), bool)
     mask[lat.margin_px + 1 : h - lat.margin_px - 1, lat.margin_px + 1 : w - lat.margin_px - 1] = True
+
+    def clip(disp: np.ndarray, w_px: np.ndarray, source: str) -> Clip:
+        c = Clip.from_array(_render(texture, disp, interp, lat), fps=lat.fps, source=source)
+        if cfg.depth_m > 0:  # the surface's depth where each pixel now looks: warped like the texture
+            z = cfg.depth_m * (1.0 - w_px / cfg.focal_px)  # w towards the camera: nearer
+            c = replace(c, depth=_render_scalar(z, disp, interp, lat), fx_px=cfg.focal_px)
+        return c
+
     return SyntheticSession(
-        natural=Clip.from_array(_render(texture, nat, interp, lat), fps=lat.fps, source="<synthetic surface natural>"),
-        interaction=Clip.from_array(_render(texture, poke, interp, lat), fps=lat.fps,
-                                    source="<synthetic surface interaction>"),
+        natural=clip(nat, nat_w, "<synthetic surface natural>"),
+        interaction=clip(poke, poke_w, "<synthetic surface interaction>"),
         natural_disp=nat, interaction_disp=poke, interp=interp, mask=mask, force_uv=force_uv,
         force_norm=np.hypot(force_uv[:, 0], force_uv[:, 1]), node_xy=node_xy, freqs_hz=omega / (2 * np.pi),
-        node_modes=to_image @ modes_3d, contact_xy=contact,
+        node_modes=to_image @ modes_3d, contact_xy=contact, force_n=-a * direction[2],
     )  # fmt: skip

@@ -77,10 +77,11 @@ class TextureSolver:
         if self.config.method in ("B", "disp", "vel", "acc"):
             step = modal_step(modes.omega, self.config.xi, 1.0 / fps)
             weights = np.maximum(step.gamma[:, 0], 0.0)
-        p = pixel_pinv(modes.phi, weights=weights, rcond=self.config.rcond)
+        phi_uv = modes.phi[: 2 * self.n]  # an RGB-D basis: the texture is the in-plane (u, v) one
+        p = pixel_pinv(phi_uv, weights=weights, rcond=self.config.rcond)
         be = self.be
         self.pa, self.pb, self.pc = (be.asarray(v, "float64") for v in (p.pa, p.pb, p.pc))
-        self.phi = be.asarray(modes.phi, "float64")
+        self.phi = be.asarray(phi_uv, "float64")
         self.prev: list = []
 
     def frame(
@@ -88,7 +89,7 @@ class TextureSolver:
     ) -> np.ndarray:
         """Force texture (2N,) float32 (u rows then v rows) for frame displacement x (2N,)."""
         be, n, method = self.be, self.n, self.config.method
-        xb = be.asarray(x, "float64")
+        xb = be.asarray(x[: 2 * n], "float64")
         if method == "C":
             if g is None:
                 raise ValueError("method C textures need g_t from solve_contact_force")

@@ -70,6 +70,9 @@ class LiveEstimate:
             )
         except (EstimatorError, ValueError) as exc:
             raise UserError(f"live estimate: {exc}") from None
+        if self.modes.has_depth:
+            raise UserError(f"live estimate: {modes_path} is an RGB-D basis; the live estimate is RGB-only so far "
+                            "(`surgemod modes --no-depth`)")  # fmt: skip
         from surgemod.robust import InstrumentMask, reference_region
 
         self.config = EstimateConfig()  # the defaults of `surgemod estimate`: robust, instruments found

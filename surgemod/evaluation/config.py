@@ -39,6 +39,9 @@ class EvaluateConfig:
     :param robust: camera motion and highlights removed from the flow (:class:`surgemod.robust.RobustConfig`,
         on by default; ``RobustConfig.off()`` is the ablation).
     :param plots: write the figures; ``only``: evaluate only sessions whose name matches this glob.
+    :param depth: RGB-D (:mod:`surgemod.depth`): modes over (u, v, w) from sessions with depth, and the tables
+        gain the rows n (the force along the camera ray into the tissue) and norm3; False (default): RGB only,
+        the paper's estimator (a dataset without depth refuses ``depth``).
     """
 
     k: int = 20
@@ -55,6 +58,7 @@ class EvaluateConfig:
     robust: RobustConfig = field(default_factory=RobustConfig)
     plots: bool = True
     only: str | None = None
+    depth: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "flow", replace(self.flow, paint_tool=self.paint_tool))  # the estimator paints

@@ -126,7 +126,7 @@ def environment_modes(env: EnvContext, spec: dict[str, Any], root: Path, cfg: Ev
         if n >= 2 * cfg.k:
             clip = clip.slice(0, n)
     flow_clip, tool = prepare(clip, env, read_streams(root / spec["file"]), cfg)
-    pipe = ModesPipelineConfig(modes=ModeConfig(k=cfg.k), flow=cfg.flow, robust=cfg.robust)
+    pipe = ModesPipelineConfig(modes=ModeConfig(k=cfg.k), flow=cfg.flow, robust=cfg.robust, depth=cfg.depth)
     return compute_modes(flow_clip, env.mask, config=pipe, tool_mask=tool)
 
 
@@ -299,6 +299,9 @@ def _args(p: argparse.ArgumentParser) -> None:
         "--only", help="evaluate only the sessions whose name matches this glob (e.g. 'phantom_*')"
     )
     p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
+    p.add_argument("--depth", action="store_true",
+                   help="RGB-D: modes over (u, v, w) from the sessions' /camera/depth; the tables gain n (into the "
+                   "tissue, along the camera ray) and norm3 (default: RGB only, as the paper)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no per-session lines")
     add_robust_arguments(p)
     add_execution_arguments(p)
@@ -318,7 +321,7 @@ def _run(a: argparse.Namespace) -> int:
     cfg = EvaluateConfig(k=a.k, method=a.method, max_lag_s=a.max_lag_s, roi_size_mm=a.roi_size_mm,
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
                          paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only, residual=a.residual,
-                         signal_fraction=a.signal_fraction, robust=robust_from_args(a))  # fmt: skip
+                         signal_fraction=a.signal_fraction, robust=robust_from_args(a), depth=a.depth)  # fmt: skip
     report = Storage.at(a.out if a.out is not None else f"{data.url.rstrip('/')}/report")
     try:
         evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),

@@ -100,21 +100,24 @@ def sensor_image_force(
     *,
     contact_base_m: Sequence[float],
     fps: float,
+    normal: bool = False,
 ) -> np.ndarray:
     """The F/T force at the frame times in image space (u right, v up), (T, 2), px·N/m; NaN off the sensor span.
 
     :param contact_base_m: the contact point in the base frame, m (where the projection Jacobian is taken).
+    :param normal: also n, the force along the camera ray into the tissue in the same units: (T, 3).
     """
     from calibration.bundle import project_forces
 
     f = resample_to_frames(streams.wrench_t_ns, streams.force_n, t_frames_ns, fps=fps)
     ok = np.all(np.isfinite(f), axis=1)
-    out = np.full((len(f), 2), np.nan)
+    out = np.full((len(f), 3 if normal else 2), np.nan)
     if ok.any():
         rot = pose_rotations(streams.poses_at(np.asarray(t_frames_ns)[ok]))
-        out[ok] = project_forces(
-            bundle, f[ok], R_base_tool=rot, contact_base_m=np.asarray(contact_base_m, float)
-        ).uv
+        projected = project_forces(bundle, f[ok], R_base_tool=rot, contact_base_m=np.asarray(contact_base_m, float))
+        out[ok, :2] = projected.uv
+        if normal:
+            out[ok, 2] = projected.n
     return out
 
 

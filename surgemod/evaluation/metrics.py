@@ -123,15 +123,20 @@ def compare(pred: np.ndarray, sensor: np.ndarray, *, fps: float, max_lag_s: floa
 def compare_components(
     pred_uv: np.ndarray, sensor_uv: np.ndarray, *, fps: float, max_lag_s: float = 1.0
 ) -> dict[str, ForceMetrics]:
-    """Scores for the norm, u and v of (T, 2) image-space forces (u right, v up)."""
+    """Scores for the norm, u and v of (T, 2) image-space forces (u right, v up); of (T, 3) ones (u, v, n:
+    an RGB-D estimate and the sensor projected along the ray too) also n and norm3 = |(u, v, n)|."""
     p, s = np.asarray(pred_uv, np.float64), np.asarray(sensor_uv, np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or p.shape != s.shape:
-        raise MetricsError(f"need two (T, 2) arrays of equal shape, got {p.shape} and {s.shape}")
-    return {
+    if p.ndim != 2 or p.shape[1] not in (2, 3) or p.shape != s.shape:
+        raise MetricsError(f"need two (T, 2) or (T, 3) arrays of equal shape, got {p.shape} and {s.shape}")
+    out = {
         "norm": compare(np.hypot(p[:, 0], p[:, 1]), np.hypot(s[:, 0], s[:, 1]), fps=fps, max_lag_s=max_lag_s),
         "u": compare(p[:, 0], s[:, 0], fps=fps, max_lag_s=max_lag_s),
         "v": compare(p[:, 1], s[:, 1], fps=fps, max_lag_s=max_lag_s),
     }
+    if p.shape[1] == 3:
+        out["n"] = compare(p[:, 2], s[:, 2], fps=fps, max_lag_s=max_lag_s)
+        out["norm3"] = compare(np.linalg.norm(p, axis=1), np.linalg.norm(s, axis=1), fps=fps, max_lag_s=max_lag_s)
+    return out
 
 
 def resample_to_frames(

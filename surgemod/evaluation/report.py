@@ -61,6 +61,15 @@ METRICS: tuple[tuple[str, str], ...] = (("CC", "ncc"), ("CS", "cosine"), ("RMSE"
 #: the "_all" rows over every clip (the paper's convention)
 COMPONENTS: tuple[tuple[str, str], ...] = (("Norm", "norm"), ("u (→)", "u"), ("v (↑)", "v"),
                                            ("u (→), all clips", "u_all"), ("v (↑), all clips", "v_all"))  # fmt: skip
+#: the rows an RGB-D evaluation adds: n (along the camera ray, into the tissue) and |(u, v, n)|
+DEPTH_COMPONENTS: tuple[tuple[str, str], ...] = (("n (into the tissue)", "n"), ("Norm3 (u, v, n)", "norm3"))
+_LABELS = {comp: label for label, comp in COMPONENTS + DEPTH_COMPONENTS}
+
+
+def components_of(scores: Sequence[Any]) -> tuple[tuple[str, str], ...]:
+    """The table rows of these clips: :data:`COMPONENTS`, plus :data:`DEPTH_COMPONENTS` when every clip has n."""
+    rgbd = bool(scores) and all("n" in s.metrics for s in scores)
+    return COMPONENTS + (DEPTH_COMPONENTS if rgbd else ())
 #: default share of the projected norm's std a component needs to be scored (EvaluateConfig.signal_fraction)
 SIGNAL_FRACTION = 0.1
 ENV_LABELS = {"phantom": "Phantom", "exvivo": "Ex-Vivo", "inclusion": "Inclusion"}
@@ -107,9 +116,10 @@ def _why_out(score: Any, comp: str, fraction: float) -> str | None:
 def _table(columns: list[tuple[str, str, list[Any]]], fraction: float = SIGNAL_FRACTION) -> dict[str, Any]:
     """{"columns": [{key, label, n}], "cells": {metric: {component: {column key: summary}}}}; summaries hold n."""
     cells: dict[str, dict[str, dict[str, Any]]] = {}
+    everyone = [s for _, _, group in columns for s in group]
     for _, field in METRICS:
         cells[field] = {}
-        for _, comp in COMPONENTS:
+        for _, comp in components_of(everyone):
             key_m = comp.removesuffix("_all")
             cells[field][comp] = {
                 key: summarise([s.metrics[key_m][field] for s in group if has_signal(s, comp, fraction)])
@@ -169,8 +179,8 @@ def render_markdown(table: dict[str, Any], title: str) -> str:
     lines = [f"### {title}", "", head, "|" + "---|" * (3 + len(cols))]
     frac = table.get("signal_fraction", SIGNAL_FRACTION)
     for mlab, field in METRICS:
-        for i, (clab, comp) in enumerate(COMPONENTS):
-            row = table["cells"][field][comp]
+        for i, comp in enumerate(table["cells"][field]):
+            clab, row = _LABELS[comp], table["cells"][field][comp]
             ms = [f"{_fmt(row[c['key']]['mean'])} ± {_fmt(row[c['key']]['std'])}"
                   + ("" if row[c["key"]]["n"] == c["n"] else f" (n={row[c['key']]['n']})") for c in cols]  # fmt: skip
             mm = [f"{_fmt(row[c['key']]['max'])} – {_fmt(row[c['key']]['min'])}" for c in cols]
@@ -210,8 +220,8 @@ def paper_comparison(overall: dict[str, Any]) -> str:
     """Markdown: our CC (mean ± std) beside the paper's, per column of the overall table."""
     lines = ["| CC (mean ± std) | " + " | ".join(f"{c['label']} ours | paper" for c in overall["columns"]) + " |",
              "|---|" + "---|---|" * len(overall["columns"])]  # fmt: skip
-    for clab, comp in COMPONENTS:
-        cells = []
+    for comp in overall["cells"]["ncc"]:
+        clab, cells = _LABELS[comp], []
         for c in overall["columns"]:
             s = overall["cells"]["ncc"][comp][c["key"]]
             p = PAPER_CC.get(c["key"], {}).get(comp.removesuffix("_all"))
@@ -231,7 +241,7 @@ def baseline_table(scores: Sequence[Any], fraction: float = SIGNAL_FRACTION) -> 
     cols = overall_table(scores, fraction)["columns"]
     groups = {c["key"]: [s for s in scores if c["key"] in ("complete", s.environment)] for c in cols}
     out: dict[str, Any] = {"columns": cols, "cells": {}}
-    for _, comp in COMPONENTS:
+    for _, comp in COMPONENTS:  # the baseline is 2D flow: it has no n
         key = comp.removesuffix("_all")
         out["cells"][comp] = {}
         for k, group in groups.items():

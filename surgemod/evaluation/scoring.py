@@ -133,21 +133,21 @@ class ControlScore:
 
 def _estimate(clip: Clip, env: EnvContext, streams: SessionStreams, box: tuple[int, int, int, int],
               cfg: EvaluateConfig) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Estimated contact force (T, 2) (u right, v up) in ``box``, not yet low-passed (:func:`_smooth`), and the
-    ROI's mean flow (T, 2) px."""
+    """Estimated contact force (T, 2) (u right, v up; (T, 3) with n from an RGB-D basis) in ``box``, not yet
+    low-passed (:func:`_smooth`), and the ROI's mean flow (T, 2) px."""
     assert env.modes is not None
     flow_clip, tool = prepare(clip, env, streams, cfg)
     solve = SolveConfig(method=cfg.method, residual=cfg.residual)  # type: ignore[arg-type]
     est = EstimateConfig(solve=solve, flow=cfg.flow, robust=replace(cfg.robust, lowpass_hz=None))
     res = estimate_forces(flow_clip, env.modes, Roi(box=box), config=est, tool_mask=tool)
     assert res.roi_mean is not None
-    return np.stack([res.u, res.v], axis=1), res.roi_mean
+    return np.stack([res.u, res.v] + ([] if res.n is None else [res.n]), axis=1), res.roi_mean
 
 
 def _smooth(uv: np.ndarray, cfg: EvaluateConfig, fps: float) -> np.ndarray:
-    """(T, 2) force through the estimator's low-pass (``cfg.robust``), as ``surgemod estimate`` would give it."""
-    u, v = smoothed_force(uv[:, 0], uv[:, 1], cfg.robust, fps)
-    return np.stack([u, v], axis=1)
+    """(T, 2) or (T, 3) force through the estimator's low-pass (``cfg.robust``), as ``surgemod estimate`` gives it."""
+    u, v, n = smoothed_force(uv[:, 0], uv[:, 1], cfg.robust, fps, n=uv[:, 2] if uv.shape[1] == 3 else None)
+    return np.stack([u, v] + ([] if n is None else [n]), axis=1)
 
 
 def _compensate(pred: np.ndarray, clip: Clip, spec: dict[str, Any], streams: SessionStreams,
@@ -172,21 +172,26 @@ def _sensor(
     clip: Clip, env: EnvContext, streams: SessionStreams, contact_mm: tuple[float, float]
 ) -> np.ndarray:
     contact = (contact_mm[0] / 1000.0, contact_mm[1] / 1000.0, env.surface_z_m)
-    return sensor_image_force(streams, clip.t_ns, env.bundle, contact_base_m=contact, fps=clip.fps)
+    normal = env.modes is not None and env.modes.has_depth  # an RGB-D estimate is scored on n too
+    return sensor_image_force(streams, clip.t_ns, env.bundle, contact_base_m=contact, fps=clip.fps, normal=normal)
 
 
 def write_series(
     path: Path, clip: Clip, pred: np.ndarray, sensor_uv: np.ndarray, raw: np.ndarray | None = None
 ) -> None:
-    """Per-frame CSV: time, predicted u/v/norm (as scored), sensor u/v/norm (image space), raw u/v, phase."""
+    """Per-frame CSV: time, predicted u/v/norm (as scored), sensor u/v/norm (image space), raw u/v, phase; with
+    an RGB-D estimate (3 columns) also pred_n and sensor_n."""
     raw = pred if raw is None else raw
     t0 = int(clip.t_ns[0])
+    rgbd = pred.shape[1] == 3
     with open(path, "w", encoding="utf-8") as f:
-        f.write("t_s,pred_u,pred_v,pred_norm,sensor_u,sensor_v,sensor_norm,raw_u,raw_v,phase\n")
+        f.write("t_s,pred_u,pred_v,pred_norm,sensor_u,sensor_v,sensor_norm,raw_u,raw_v,phase"
+                + (",pred_n,sensor_n\n" if rgbd else "\n"))  # fmt: skip
         for i, name in enumerate(phase_names(clip)):
-            (pu, pv), (su, sv), (ru, rv) = pred[i], sensor_uv[i], raw[i]
+            (pu, pv), (su, sv), (ru, rv) = pred[i, :2], sensor_uv[i, :2], raw[i, :2]
             f.write(f"{(int(clip.t_ns[i]) - t0) / 1e9:.6f},{pu:.9g},{pv:.9g},{np.hypot(pu, pv):.9g},"
-                    f"{su:.9g},{sv:.9g},{np.hypot(su, sv):.9g},{ru:.9g},{rv:.9g},{name}\n")  # fmt: skip
+                    f"{su:.9g},{sv:.9g},{np.hypot(su, sv):.9g},{ru:.9g},{rv:.9g},{name}"
+                    + (f",{pred[i, 2]:.9g},{sensor_uv[i, 2]:.9g}\n" if rgbd else "\n"))  # fmt: skip
 
 
 def _spread(x: np.ndarray) -> float:
@@ -256,8 +261,8 @@ def score_session(spec: dict[str, Any], env: EnvContext, root: Path, cfg: Evalua
             metrics=_metrics(pred, sensor, seg.fps, cfg),
             metrics_raw=None if comp is None else _metrics(raw, sensor, seg.fps, cfg),
             pred_norm_std=float(np.std(np.hypot(pred[:, 0], pred[:, 1]))),
-            series=f"{series_dir.name}/{series.name}", signal=signal_ratios(sensor),
-            baseline=_metrics(naive, sensor, seg.fps, cfg),
+            series=f"{series_dir.name}/{series.name}", signal=signal_ratios(sensor[:, :2]),
+            baseline=_metrics(naive, sensor[:, :2], seg.fps, cfg),
         ))  # fmt: skip
     return out
 
@@ -318,7 +323,8 @@ def texture_frames(seg: Clip, env: EnvContext, streams: SessionStreams,
     solver = TextureSolver(modes, fps=sub.fps, config=SolveConfig(method=method, residual=cfg.residual))  # type: ignore[arg-type]
     texs = []
     # the whole organ is the camera-motion reference here: the contact moves a minority of its pixels
-    for d in iter_displacements(flow_clip, modes.mask, flow=cfg.flow, tool_mask=tool, robust=cfg.robust):
+    for d in iter_displacements(flow_clip, modes.mask, flow=cfg.flow, tool_mask=tool, robust=cfg.robust,
+                                depth=modes.has_depth):  # fmt: skip
         tex = solver.frame(d.x)  # every frame, in order (vel/acc remember the last two)
         if d.index in picks:
             texs.append(np.moveaxis(unmask(tex, modes.flat_idx, modes.mask.shape), 0, -1))

@@ -124,14 +124,14 @@ def phase_names(clip: Clip) -> list[str]:
 
 def pump_template(uv: np.ndarray, t_ns: np.ndarray, rest: np.ndarray, *, pump_hz: float, t_pump_ns: int,
                   fps: float) -> np.ndarray:  # fmt: skip
-    """The free pumping response at every frame, (T, 2): rest frames phase-folded on the pump period.
+    """The free pumping response at every frame, (T, C): rest frames phase-folded on the pump period.
 
-    :param uv: ndarray, shape (T, 2): estimated force. :param rest: (T,) bool: frames with the tool away.
+    :param uv: ndarray, shape (T, C): estimated force (u, v and, from an RGB-D basis, n). :param rest: (T,) bool: frames with the tool away.
     """
     n_bins = max(4, int(round(fps / pump_hz)))
     phase = (((np.asarray(t_ns, np.int64) - t_pump_ns) / 1e9 * pump_hz) % 1.0 + 0.5 / n_bins) % 1.0
     b = np.minimum((phase * n_bins).astype(int), n_bins - 1)
-    tmpl = np.full((n_bins, 2), np.nan)
+    tmpl = np.full((n_bins, uv.shape[1]), np.nan)
     for k in range(n_bins):
         sel = rest & (b == k)
         if sel.any():
@@ -139,14 +139,14 @@ def pump_template(uv: np.ndarray, t_ns: np.ndarray, rest: np.ndarray, *, pump_hz
     have = np.flatnonzero(np.isfinite(tmpl[:, 0]))
     if len(have) == 0:
         return np.zeros_like(uv)
-    for c in range(2):  # empty bins: periodic interpolation from their neighbours
+    for c in range(uv.shape[1]):  # empty bins: periodic interpolation from their neighbours
         tmpl[:, c] = np.interp(np.arange(n_bins), have, tmpl[have, c], period=n_bins)
     return tmpl[b]
 
 
 def pressure_response(uv: np.ndarray, t_ns: np.ndarray, rest: np.ndarray, *, pressure_t_ns: np.ndarray,
                       pressure_bar: np.ndarray, fps: float, memory_s: float = 0.6) -> np.ndarray | None:  # fmt: skip
-    """The free response to the recorded chamber pressure at every frame, (T, 2), or None without pressure.
+    """The free response to the recorded chamber pressure at every frame, (T, C), or None without pressure.
 
     A linear filter (the pressure now and over the last ``memory_s``, and a constant), fitted by ridge
     least squares on the ``rest`` frames (the tool away): unlike a phase-folded template it follows beats

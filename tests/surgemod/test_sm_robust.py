@@ -182,8 +182,8 @@ def test_the_force_low_pass_keeps_a_poke_and_the_pump_and_cuts_white_noise() -> 
     fps, t = 30.0, np.arange(300) / 30.0
     force = ((t > 3) & (t < 4)).astype(float) + 0.2 * np.sign(np.sin(2 * np.pi * 2.0 * t))
     noise = np.random.default_rng(0).standard_normal(t.size) * 0.1
-    u, v = smoothed_force(force + noise, np.zeros_like(t), RobustConfig(), fps)
-    clean, _ = smoothed_force(force, np.zeros_like(t), RobustConfig(), fps)
+    u, v, _ = smoothed_force(force + noise, np.zeros_like(t), RobustConfig(), fps)
+    clean, _, _ = smoothed_force(force, np.zeros_like(t), RobustConfig(), fps)
     assert np.std(u - clean) < 0.7 * np.std(noise)  # (linear) white noise: 5 of its 15 Hz pass, σ × 0.6
     assert np.corrcoef(clean[1:], force[:-1])[0, 1] > 0.95  # the plateau and the 2 Hz ripple pass, a frame late
     assert np.all(v == 0)
@@ -191,7 +191,7 @@ def test_the_force_low_pass_keeps_a_poke_and_the_pump_and_cuts_white_noise() -> 
     per_frame = np.vstack([live(np.array([[a, b]])) for a, b in zip(force + noise, np.zeros_like(t), strict=True)])
     np.testing.assert_allclose(per_frame[:, 0], u, rtol=0, atol=1e-12)  # the live estimate's way: the same numbers
     assert force_lowpass(RobustConfig(lowpass_hz=None), fps) is None and force_lowpass(RobustConfig(), 10.0) is None
-    raw_u, _ = smoothed_force(force + noise, np.zeros_like(t), RobustConfig(lowpass_hz=None), fps)
+    raw_u, _, _ = smoothed_force(force + noise, np.zeros_like(t), RobustConfig(lowpass_hz=None), fps)
     assert np.array_equal(raw_u, force + noise)
     with pytest.raises(Exception, match="lowpass_hz"):
         RobustConfig(lowpass_hz=0.0)

@@ -322,3 +322,33 @@ def test_a_session_with_a_calibration_gets_its_tool_mask_from_the_arm_pose(phant
         assert np.array_equal(mask(i, frame), p | InstrumentMask()(i, frame))
     video = argparse.Namespace(input="clip.mp4", tool_mask_video=None, tool_colour=None, no_tool_detect=False)
     assert type(_tool_mask(video, clip)) is InstrumentMask  # plain video: appearance only
+
+
+@pytest.mark.slow
+def test_rgbd_evaluation_scores_n_and_norm3_beside_the_rgb_only_norm(phantom_dataset, evaluation, tmp_path) -> None:
+    """The same sessions (recorded with depth, the dataset default) with RGB-D modes: every clip gains n and norm3,
+    scored against the sensor projected along the camera ray; the tables gain their rows. A normal push seen from
+    above is mostly along the ray, so n must follow the sensor's n (issue 16)."""
+    from surgemod.evaluation.config import EvaluateConfig
+    from surgemod.evaluation.evaluate import evaluate_dataset
+
+    rgbd = evaluate_dataset(phantom_dataset, tmp_path / "report", config=EvaluateConfig(depth=True, plots=False),
+                            log=lambda line: None)  # fmt: skip
+    assert all(m.has_depth for m in rgbd.modes.values()) and not any(m.has_depth for m in evaluation.modes.values())
+    rgb = {s.clip_id: s for s in evaluation.scores}
+    for s in rgbd.scores:
+        m = s.metrics
+        print(f"{s.clip_id}: RGB-D CC n {m['n']['ncc']:.3f} (lag {m['n']['lag_s']:+.2f}), norm3 {m['norm3']['ncc']:.3f}, "
+              f"norm {m['norm']['ncc']:.3f}; RGB-only norm {rgb[s.clip_id].metrics['norm']['ncc']:.3f}")  # fmt: skip
+        assert {"n", "norm3"} <= set(m) and set(s.baseline) == {"norm", "u", "v"}
+        assert m["n"]["ncc"] >= 0.85 and abs(m["n"]["lag_s"]) <= 0.5
+        series = (tmp_path / "report" / s.series).read_text().splitlines()
+        assert series[0].endswith(",pred_n,sensor_n")
+        sensor_n = np.array([float(line.split(",")[-1]) for line in series[1:]])
+        assert np.nanmax(sensor_n) > 5 * abs(np.nanmin(sensor_n))  # the push is into the tissue: n > 0
+    md = (tmp_path / "report" / "tables.md").read_text()
+    assert "| n (into the tissue) |" in md and "| Norm3 (u, v, n) |" in md
+    doc = json.loads((tmp_path / "report" / "tables.json").read_text())
+    assert doc["overall"]["cells"]["ncc"]["n"]["complete"]["n"] == len(rgbd.scores)
+    rgb_doc = json.loads((evaluation.out_dir / "tables.json").read_text())
+    assert "n" not in rgb_doc["overall"]["cells"]["ncc"] and "| n (into" not in (evaluation.out_dir / "tables.md").read_text()

@@ -1,0 +1,108 @@
+"""RGB-D: the normal force that 2D flow cannot see, recovered from depth aligned to colour.
+
+A synthetic surface (:mod:`surgemod.synthetic_perspective`, exact depth) seen nearly head-on (a long
+focal length: a push along the ray hardly moves in the image) is pushed straight into the tissue at
+the image centre, with a little natural motion going on (0.1 px rms). The push has no in-plane part,
+so an RGB-only estimate has nothing to go on beyond that motion, while the change of depth at the
+tracked points (w, :mod:`surgemod.depth`) carries the whole force. The lattice is stiff (2 Hz) so that
+its response follows the force (quasi-static, as tissue at the bench); on the default 0.5 Hz lattice
+the displacement lags the force by 0.2 s and the in-plane analogue scores 0.83 for u, n 0.955.
+
+RGB-only's norm is non-negative noise, whose chance correlation with the two pushes' profile is
+0.04–0.40 over seeds 0–3 (0.11 for the seed here): the seed-independent claim is the amplitude one
+(RGB-only responds to the push no more than to the natural motion).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from surgemod.depth import depth_displacement
+from surgemod.errors import InputFileError
+from surgemod.evaluation.metrics import compare
+from surgemod.masks import Roi
+from surgemod.pipeline import ModesPipelineConfig, compute_modes, estimate_forces
+from surgemod.synthetic import LatticeConfig
+from surgemod.synthetic_perspective import SurfaceConfig, make_surface_synthetic
+
+NORMAL = (0.0, 0.0, -1.0)  # (u right, v up, w towards the camera): straight into the tissue
+
+
+@pytest.fixture(scope="module")
+def pushed():
+    lat = LatticeConfig(image_hw=(96, 96), nx=11, ny=11, n_natural=160, n_interaction=120, contact_node=(5, 5),
+                        background_rms_px=0.1, f_low_hz=2.0)  # fmt: skip
+    cfg = SurfaceConfig(lattice=lat, focal_px=2000.0, poke_force=NORMAL, natural="all", poke_peak_w_px=3.0,
+                        depth_m=0.15)  # fmt: skip
+    s = make_surface_synthetic(cfg, seed=0)
+    rgbd = compute_modes(s.natural, s.mask)  # the clip has depth: an RGB-D basis by default
+    rgb = compute_modes(s.natural, s.mask, config=ModesPipelineConfig(depth=False))
+    return s, rgbd, rgb
+
+
+def test_an_rgbd_clip_gives_a_three_component_basis_and_an_rgb_only_one_on_request(pushed):
+    s, rgbd, rgb = pushed
+    n = int(s.mask.sum())
+    assert rgbd.has_depth and rgbd.phi.shape[0] == 3 * n and rgbd.channels == 3
+    assert not rgb.has_depth and rgb.phi.shape[0] == 2 * n
+    gram = rgbd.phi.T.astype(np.float64) @ rgbd.phi
+    np.testing.assert_allclose(gram, np.eye(rgbd.n_modes), atol=1e-4)  # orthonormal over all three components
+
+
+def test_normal_only_push_rgb_only_sees_nothing_rgbd_recovers_n(pushed):
+    s, rgbd, rgb = pushed
+    assert s.force_n is not None and s.force_n.max() > 0 and np.abs(s.force_uv).max() < 1e-9 * s.force_n.max()
+    roi = Roi(box=s.roi_box(4))
+    only_rgb = estimate_forces(s.interaction, rgb, roi)
+    with_depth = estimate_forces(s.interaction, rgbd, roi)
+    assert only_rgb.n is None and only_rgb.norm3 is None  # RGB-only: n absent, not zero
+    cc_rgb = compare(only_rgb.norm, s.force_n, fps=s.interaction.fps).ncc
+    cc_n = compare(with_depth.n, s.force_n, fps=s.interaction.fps)
+    assert cc_rgb < 0.3, cc_rgb
+    assert cc_n.ncc >= 0.95 and abs(cc_n.lag_s) < 0.15, cc_n
+    assert float(np.corrcoef(with_depth.n, s.force_n)[0, 1]) > 0.9  # positive into the tissue
+    pushing = s.force_n > 0.5 * s.force_n.max()
+    resting = s.force_n == 0
+    assert only_rgb.norm[pushing].mean() < 1.5 * only_rgb.norm[resting].mean()  # no response to the push
+    assert with_depth.n[pushing].mean() > 10 * np.abs(with_depth.n[resting]).mean()
+    np.testing.assert_allclose(with_depth.norm3, np.sqrt(with_depth.u**2 + with_depth.v**2 + with_depth.n**2))
+
+
+def test_rgbd_forces_csv_has_n_and_norm3_and_rgb_only_has_neither(pushed, tmp_path):
+    import pandas as pd
+
+    s, rgbd, rgb = pushed
+    roi = Roi(box=s.roi_box(4))
+    estimate_forces(s.interaction, rgbd, roi).write_csv(tmp_path / "d.csv")
+    estimate_forces(s.interaction, rgb, roi).write_csv(tmp_path / "c.csv")
+    d, c = pd.read_csv(tmp_path / "d.csv"), pd.read_csv(tmp_path / "c.csv")
+    assert list(d.columns) == ["t_ns", "t_s", "u", "v", "norm", "reliable_fraction", "n", "norm3"]
+    assert list(c.columns) == ["t_ns", "t_s", "u", "v", "norm", "reliable_fraction"]
+    assert '"n": "force along the camera ray' in (tmp_path / "d.json").read_text()
+
+
+def test_rgbd_modes_on_an_rgb_only_clip_is_a_clear_error(pushed):
+    s, rgbd, _ = pushed
+    with pytest.raises(InputFileError, match="the modes are RGB-D .* but this clip has no depth"):
+        estimate_forces(replace(s.interaction, depth=None), rgbd, Roi(box=s.roi_box(6)))
+    with pytest.raises(InputFileError, match="needs depth aligned to the frames"):
+        compute_modes(replace(s.natural, depth=None), s.mask, config=ModesPipelineConfig(depth=True))
+
+
+def test_w_follows_the_tracked_point_and_ignores_holes():
+    z0 = np.full((20, 20), 0.2, np.float32)
+    z0[:, 10:] = 0.1  # a step: near on the right
+    zt = np.roll(z0, 2, axis=1)  # the scene moved 2 px right, no depth change of any point
+    zt[:, :2] = 0.2
+    flow = np.zeros((20, 20, 2), np.float32)
+    flow[..., 0] = 2.0
+    w, ok = depth_displacement(zt, z0, flow, fx_px=100.0)
+    assert np.allclose(w[ok], 0.0, atol=1e-4) and ok[:, :17].all()  # tracked: no spurious w at the step
+    zt[5, 7] = 0.0  # a hole where pixel (5, 5) now is
+    w, ok = depth_displacement(zt, z0, flow, fx_px=100.0)
+    assert not ok[5, 5] and w[5, 5] == 0.0 and ok[5, 3]
+    w, ok = depth_displacement(zt, z0, flow, fx_px=100.0, camera_shift_px=(0.0, 1.0))  # the stabiliser moved it
+    assert not ok[4, 5] and ok[5, 5]

@@ -1,5 +1,11 @@
 """Luxonis OAK colour camera through depthai 3.x: ``Camera.build`` + ``requestOutput`` + output queue.
 
+With ``depth`` the stereo pair (CAM_B, CAM_C) feeds a ``StereoDepth`` node aligned to the colour socket
+(``setDepthAlign``, output at the colour size), and a ``Sync`` node groups each colour frame with the
+depth frame of the same instant (within half a frame); the group's depth (RAW16, millimetres, 0 = none)
+goes into ``ImageSample.meta["depth"]`` as the L515's does. Both nodes run on the device: a host-only
+pipeline (the replay) refuses depth.
+
 Each ``ImgFrame`` carries the device's monotonic capture time (``getTimestampDevice``), the same
 instant on the host clock (``getTimestamp``, host-synced; ``dai.Clock`` is the steady clock, i.e.
 ``CLOCK_MONOTONIC`` on Linux) and a sequence number whose gaps are counted as drops. Instead of a
@@ -60,6 +66,7 @@ class OakConfig:
     :param device_id: pick this device id / name / IP when several are attached.
     :param replay_path: replay this video file through a host ``ReplayVideo`` node (no device needed).
     :param timeout_s: how long without a frame before a stall is reported.
+    :param depth: also stream stereo depth aligned to the colour frame (needs a device with a stereo pair).
     """
 
     socket: Socket = "CAM_A"
@@ -71,6 +78,7 @@ class OakConfig:
     device_id: str | None = None
     replay_path: Path | None = None
     timeout_s: float = 2.0
+    depth: bool = False
 
     def __post_init__(self) -> None:
         if self.socket not in get_args(Socket):
@@ -89,6 +97,8 @@ class OakConfig:
             raise ValueError(f"OakConfig.timeout_s must be > 0, got {self.timeout_s!r}")
         if self.replay_path is not None:
             object.__setattr__(self, "replay_path", Path(self.replay_path))
+            if self.depth:
+                raise ValueError("OakConfig.depth needs a device (StereoDepth and Sync run on it), not a replay")
 
 
 def build_pipeline(pipeline: Any, config: OakConfig) -> Any:
@@ -112,6 +122,8 @@ def build_pipeline(pipeline: Any, config: OakConfig) -> Any:
             socket = getattr(dai.CameraBoardSocket, config.socket)
             cam = pipeline.create(dai.node.Camera).build(socket, sensorFps=config.fps)
             output = cam.requestOutput((config.width, config.height), type=frame_type, fps=config.fps)
+            if config.depth:
+                output = _with_depth(dai, pipeline, output, socket, config)
         return output.createOutputQueue(maxSize=config.queue_size, blocking=False)
     except RuntimeError as exc:
         raise DriverError(
@@ -120,12 +132,26 @@ def build_pipeline(pipeline: Any, config: OakConfig) -> Any:
         ) from None
 
 
+def _with_depth(dai: Any, pipeline: Any, colour: Any, socket: Any, config: OakConfig) -> Any:
+    """A Sync node's output grouping ``colour`` ("color") with stereo depth aligned to it ("depth")."""
+    stereo = pipeline.create(dai.node.StereoDepth).build(autoCreateCameras=True, fps=config.fps)
+    stereo.setDepthAlign(socket)
+    stereo.setOutputSize(config.width, config.height)
+    sync = pipeline.create(dai.node.Sync)
+    sync.setSyncThreshold(datetime.timedelta(seconds=0.5 / config.fps))
+    colour.link(sync.inputs["color"])
+    stereo.depth.link(sync.inputs["depth"])
+    return sync.out
+
+
 class OakCamera(ThreadedCamera):
     """An OAK colour camera (or a replayed video) streaming :class:`ImageSample` (RGB).
 
     ``seq`` is the ImgFrame sequence number and ``t_device_ns`` the device clock capture time;
     ``meta`` has ``t_host_synced_ns`` (host CLOCK_MONOTONIC), ``exposure_us``, ``frame_type`` and
-    ``K`` (from the device calibration). Sequence gaps emit a ``frame_drop`` :class:`DeviceEvent`.
+    ``K`` (from the device calibration) and, with depth, ``depth`` (uint16 mm aligned to colour, 0 = none),
+    ``depth_scale_m``, ``depth_aligned`` and ``depth_t_device_ns``. Sequence gaps emit a ``frame_drop``
+    :class:`DeviceEvent`.
     """
 
     def __init__(self, config: OakConfig | None = None, *, name: str = "camera"):
@@ -230,12 +256,16 @@ class OakCamera(ThreadedCamera):
                         stalled = True
                     continue
                 idle_ns, stalled = 0, False
-                self.handle_frame(frame, time.monotonic_ns())
+                if isinstance(frame, dai.MessageGroup):  # with depth: the Sync node's colour + depth pair
+                    self.handle_frame(frame["color"], time.monotonic_ns(), depth=frame["depth"])
+                else:
+                    self.handle_frame(frame, time.monotonic_ns())
         finally:
             self.end_of_stream.set()
 
-    def handle_frame(self, frame: Any, t_host_ns: int) -> None:
-        """Turn one ``dai.ImgFrame`` into an :class:`ImageSample` (and a drop event on a seq gap)."""
+    def handle_frame(self, frame: Any, t_host_ns: int, *, depth: Any = None) -> None:
+        """Turn one ``dai.ImgFrame`` into an :class:`ImageSample` (and a drop event on a seq gap); ``depth``,
+        the RAW16 depth frame synced with it, goes into ``meta`` (uint16 mm at the colour size)."""
         seq = int(frame.getSequenceNum())
         t_device = td_ns(frame.getTimestampDevice())
         self._count_seq(
@@ -251,5 +281,11 @@ class OakCamera(ThreadedCamera):
         }
         if self.intrinsics is not None:
             meta["K"] = self.intrinsics
+        if depth is not None:
+            mm = np.asarray(depth.getFrame(), np.uint16)
+            if mm.shape != image.shape[:2]:  # aligned, at another size: scale without mixing depths
+                mm = cv2.resize(mm, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+            meta.update(depth=mm, depth_scale_m=0.001, depth_units_m=0.001, depth_aligned=True,
+                        depth_t_device_ns=td_ns(depth.getTimestampDevice()))  # fmt: skip
         self.frames_received += 1
         self._emit(ImageSample(t_device_ns=t_device, t_host_ns=t_host_ns, seq=seq, image=image, meta=meta))

@@ -71,7 +71,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--fourcc", help="v4l2 pixel format, e.g. MJPG or YUYV")
     p.add_argument(
         "--depth", action="store_true",
-        help="realsense, sim: also record depth aligned to colour (/camera/depth, 16UC1 mm, and /camera/depth/info)"
+        help="realsense, oak, sim: also record depth aligned to colour (/camera/depth, 16UC1 mm, and /camera/depth/info)"
     )
     p.add_argument("--bag-in", help="realsense: replay this .bag instead of a camera")
     p.add_argument("--bag-out", help="realsense: also write the streams to this .bag")
@@ -130,7 +130,7 @@ def make_camera(args: argparse.Namespace) -> tuple[Camera, list[Any], Driver]:
         if args.backend == "oak":
             from drivers.camera.oak import OakCamera, OakConfig
 
-            return OakCamera(OakConfig(**size, fps=args.fps, device_id=args.device)), [], _wait
+            return OakCamera(OakConfig(**size, fps=args.fps, device_id=args.device, depth=args.depth)), [], _wait
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if args.replay:

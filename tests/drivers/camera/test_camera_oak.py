@@ -18,7 +18,7 @@ import pytest
 
 dai = pytest.importorskip("depthai")
 
-from drivers.base import DeviceConnectionError, DeviceEvent, DriverError, ImageSample, Sample  # noqa: E402
+from drivers.base import DeviceConnectionError, DeviceEvent, DeviceStatus, DriverError, ImageSample, Sample  # noqa: E402
 from drivers.camera.oak import OakCamera, OakConfig, build_pipeline, td_ns  # noqa: E402
 
 W, H, FPS = 320, 240, 30
@@ -127,3 +127,55 @@ def test_timedelta_to_ns():
 def test_config_is_checked(kwargs, match):
     with pytest.raises(ValueError, match=match):
         OakConfig(**kwargs)
+
+
+def _depth_frame(seq: int, t_dev_us: int, mm: np.ndarray) -> object:
+    frame = dai.ImgFrame()
+    frame.setType(dai.ImgFrame.Type.RAW16)
+    frame.setFrame(mm.astype(np.uint16))
+    frame.setWidth(mm.shape[1])
+    frame.setHeight(mm.shape[0])
+    frame.setSequenceNum(seq)
+    frame.setTimestampDevice(datetime.timedelta(microseconds=t_dev_us))
+    return frame
+
+
+def test_the_sync_nodes_colour_and_depth_group_becomes_one_sample_with_depth_in_mm():
+    """What the device's Sync node hands the capture loop with ``depth``: a real ``dai.MessageGroup`` of a
+    colour ImgFrame and a RAW16 depth ImgFrame (mm), through a real ``dai.MessageQueue``."""
+    cam = OakCamera(OakConfig(width=W, height=H))
+    cam._dai, cam._queue = dai, dai.MessageQueue("sync", 8, False)
+    got = Collector()
+    cam.subscribe(got)
+    ramp = (np.arange(H * W) % 3000).reshape(H, W).astype(np.uint16)
+    for seq in range(3):
+        group = dai.MessageGroup()
+        group["color"] = _img_frame(seq, 1_000_000 + 33_333 * seq)
+        group["depth"] = _depth_frame(seq, 1_000_000 + 33_333 * seq + 1500, ramp + seq)
+        cam._queue.send(group)
+    small = dai.MessageGroup()  # depth aligned but at half size: scaled, never blended
+    small["color"] = _img_frame(3, 1_100_000)
+    small["depth"] = _depth_frame(3, 1_100_000, np.kron(np.array([[100, 200], [300, 400]]), np.ones((H // 4, W // 4))))
+    cam._queue.send(small)
+    cam.status = DeviceStatus.RUNNING
+    runner = threading.Thread(target=cam._run)
+    runner.start()
+    deadline = time.monotonic() + 10
+    while len(got.images) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    cam._stop.set()
+    runner.join(5)
+    assert [s.seq for s in got.images] == [0, 1, 2, 3]
+    for seq, sample in enumerate(got.images[:3]):
+        assert np.array_equal(sample.meta["depth"], ramp + seq) and sample.meta["depth"].dtype == np.uint16
+        assert sample.meta["depth_scale_m"] == 0.001 and sample.meta["depth_aligned"] is True
+        assert sample.meta["depth_t_device_ns"] == sample.t_device_ns + 1_500_000  # the depth frame's own time
+    scaled = got.images[3].meta["depth"]
+    assert scaled.shape == (H, W) and set(np.unique(scaled)) == {100, 200, 300, 400}
+
+
+def test_depth_needs_a_device():
+    with pytest.raises(ValueError, match="depth needs a device"):
+        OakConfig(depth=True, replay_path=Path("x.avi"))
+    with pytest.raises(DriverError, match=r"cannot add the CAM_A camera \(Pipeline is host only"):
+        build_pipeline(dai.Pipeline(False), OakConfig(depth=True))

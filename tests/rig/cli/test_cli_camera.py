@@ -175,3 +175,16 @@ def test_record_the_rendered_phantom(tmp_path, capsys):
     frames = count(out, "/camera/color/compressed")
     assert frames > 0 and count(out, "/camera/info") == frames
     assert f"{frames}/{frames} frames written (jpeg), 0 dropped" in capsys.readouterr().out
+
+
+def test_record_the_rendered_phantom_with_depth_as_png(tmp_path, capsys):
+    from rig.session.reader import SessionReader
+
+    out = tmp_path / "rgbd.mcap"
+    argv = ["camera", "record", "--backend", "sim", "--width", "160", "--height", "120", "--seconds", "1",
+            "--out", str(out), "--depth", "--depth-storage", "png"]  # fmt: skip
+    assert run(argv) == 0
+    frames = count(out, "/camera/color")
+    assert frames > 0 and count(out, "/camera/depth/compressed") == frames == count(out, "/camera/depth/info")
+    depth = [d for _, _, d in SessionReader(out).iter_depth("/camera/depth/compressed")]
+    assert depth[0].shape == (120, 160) and depth[0].dtype == np.uint16 and depth[0].max() > 100  # mm

@@ -19,13 +19,13 @@ HW = (120, 160)
 ROI = "70,50,16,16"
 
 
-def _synthetic_modes(path, *, k: int = 6):
+def _synthetic_modes(path, *, k: int = 6, channels: int = 2):
     from surgemod.modes import ModeBasis
 
     mask = np.zeros(HW, bool)
     mask[30:90, 40:120] = True
     n = int(mask.sum())
-    phi, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((2 * n, k)))
+    phi, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((channels * n, k)))
     ModeBasis(
         phi=phi.astype(np.float32), mask=mask, bins=np.arange(1, k + 1), freqs_hz=np.arange(1, k + 1) * 0.5,
         spectrum_freqs_hz=np.linspace(0, 15, 61), power=np.ones(61), fps=30.0, n_frames=120, window="hann",
@@ -92,3 +92,12 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
     np.testing.assert_allclose([u for _, u, _, _ in live], offline["u"], rtol=1e-7, atol=2e-7 * scale)
     np.testing.assert_allclose([v for _, _, v, _ in live], offline["v"], rtol=1e-7, atol=2e-7 * scale)
     assert np.abs(offline["u"]).max() + np.abs(offline["v"]).max() > 0  # not all zeros: the phantom moves
+
+
+def test_rgbd_modes_are_refused_by_the_rgb_only_live_estimate(tmp_path):
+    from rig.errors import UserError
+    from rig.live.estimate import LiveEstimate
+
+    path = _synthetic_modes(tmp_path / "rgbd.npz", channels=3)
+    with pytest.raises(UserError, match="is an RGB-D basis; the live estimate is RGB-only"):
+        LiveEstimate(path, ROI)

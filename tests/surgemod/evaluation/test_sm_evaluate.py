@@ -329,9 +329,15 @@ def test_rgbd_evaluation_scores_n_and_norm3_beside_the_rgb_only_norm(phantom_dat
     """The same sessions (recorded with depth, the dataset default) with RGB-D modes: every clip gains n and norm3,
     scored against the sensor projected along the camera ray; the tables gain their rows. A normal push seen from
     above is mostly along the ray, so n must follow the sensor's n (issue 16)."""
+    from rig.session.reader import SessionReader
     from surgemod.evaluation.config import EvaluateConfig
     from surgemod.evaluation.evaluate import evaluate_dataset
 
+    sessions = sorted(phantom_dataset.rglob("*.mcap"))
+    assert len(sessions) == 4
+    for path in sessions:
+        r = SessionReader(path)  # every dataset session carries depth, frame for frame with colour
+        assert np.array_equal(r.frame_times("/camera/depth")[0], r.frame_times("/camera/color")[0]), path
     rgbd = evaluate_dataset(phantom_dataset, tmp_path / "report", config=EvaluateConfig(depth=True, plots=False),
                             log=lambda line: None)  # fmt: skip
     assert all(m.has_depth for m in rgbd.modes.values()) and not any(m.has_depth for m in evaluation.modes.values())

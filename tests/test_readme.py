@@ -87,7 +87,9 @@ def test_runnable_blocks_run_as_written_in_an_empty_folder(tmp_path):
     # what the walkthrough says it leaves behind
     with open(tmp_path / "results" / "forces.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["t_ns", "t_s", "u", "v", "norm", "reliable_fraction"]
+    # the simulated camera records depth, so the README's modes are RGB-D and the CSV has n and norm3 too
+    assert list(rows[0]) == ["t_ns", "t_s", "u", "v", "norm", "reliable_fraction", "n", "norm3"]
     assert len(rows) > 100 and all(float(r["norm"]) >= 0 for r in rows)
+    assert all(float(r["norm3"]) >= float(r["norm"]) for r in rows)
     assert (tmp_path / "results" / "forces.json").is_file()
     assert list((tmp_path / "sessions").glob("force_scale_*.mcap"))

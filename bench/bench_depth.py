@@ -1,6 +1,7 @@
 """Benchmark: RGB-D — recording depth beside colour, and what depth adds to the estimate.
 
-``record``: a camera twin emits 640×480 frames at 30 fps in real time for ``--seconds``: colour only,
+``record``: the recorder is handed 640×480 frames at 30 fps in real time for ``--seconds``: colour only (the
+realistic camera's, noisy),
 colour + depth stored raw (16UC1), colour + depth as 16-bit PNG. The depth is the phantom's, with
 the realistic L515-like noise redrawn every frame (so it compresses as a real one would). Printed
 side by side, in one run: frames offered, written and dropped per topic, MB/s written, and the
@@ -36,14 +37,17 @@ W, H, FPS = 640, 480, 30
 
 
 def _frames(n: int = 8) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """Rendered phantom colour frames, their depth renders (m) and the camera matrix."""
+    """Phantom colour frames as the realistic camera gives them (noise: they compress as a camera's do), their
+    depth renders (m) and the camera matrix."""
+    from sim.camera_realism import CameraDegrader, camera_realism
     from sim.phantom import Phantom, PhantomConfig
 
     ph = Phantom(PhantomConfig(width=W, height=H))
+    camera = CameraDegrader(camera_realism("realistic"), ph.camera_matrix(), (H, W), seed=0)
     colour, depth = [], []
-    for _ in range(n):
+    for i in range(n):
         ph.step(20)
-        colour.append(ph.render())
+        colour.append(camera.degrade([ph.render()], i / FPS))
         depth.append(ph.render_depth())
     k = ph.camera_matrix()
     ph.close()

@@ -145,7 +145,7 @@ def _w_component(depth: tuple[np.ndarray, np.ndarray, float], ff, moved: list[tu
         idx = np.flatnonzero((usable & valid).ravel())
         if idx.size >= robust.min_reference_px:
             w = np.where(valid, w - np.float32(np.median(w.ravel()[idx])), np.float32(0.0))
-    filled = normalized_convolution(w[None], certainty * valid, sigma_px=filtering.sigma_px,
+    filled = normalized_convolution(w[None], certainty * valid, sigma_px=filtering.depth_sigma_px,
                                     eps_rel=filtering.eps_rel)  # fmt: skip
     return filled[0].ravel()[flat].astype(np.float32, copy=False)
 

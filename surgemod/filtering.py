@@ -39,17 +39,23 @@ class FilterConfig:
         magnitude, smoothed) or "none" (plain normalised convolution with the reliability only).
     :param sigma_px: Gaussian σ of the normalised convolution and of the contrast window, px (2–4).
     :param eps_rel: ε as a fraction of the mean smoothed certainty (guards division where c ≈ 0).
+    :param depth_sigma_px: the same for w, the depth component of an RGB-D clip (:mod:`surgemod.depth`):
+        wider, since a depth camera's per-pixel noise (an L515's ~0.5 mm is ~2 px of w at 15 cm) is far
+        above the flow's.
     """
 
     weighting: Weighting = "contrast"
     sigma_px: float = 3.0
     eps_rel: float = 1e-3
+    depth_sigma_px: float = 3.0
 
     def __post_init__(self) -> None:
         if self.weighting not in ("contrast", "gradient", "none"):
             raise ConfigError("filter.weighting", self.weighting, "one of contrast, gradient, none")
         if not (0 < self.sigma_px <= 50):
             raise ConfigError("filter.sigma_px", self.sigma_px, "a number in (0, 50] px")
+        if not (0 < self.depth_sigma_px <= 50):
+            raise ConfigError("filter.depth_sigma_px", self.depth_sigma_px, "a number in (0, 50] px")
         if not (0 < self.eps_rel < 1):
             raise ConfigError("filter.eps_rel", self.eps_rel, "a number in (0, 1)")
 

@@ -70,6 +70,7 @@ class Evaluation:
     """Everything an evaluation produced (the report files are written from it).
 
     :param textures: environment → (frames, (H, W, 2) force textures, titles, organ mask) for the figure.
+    :param normal_gains: with depth, environment → {gain of n, calibration clip} (:mod:`surgemod.evaluation.normal_gain`).
     """
 
     root: Path
@@ -81,6 +82,7 @@ class Evaluation:
     skipped: tuple[str, ...]
     wall_s: float
     textures: dict[str, Any] = field(default_factory=dict)
+    normal_gains: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def load_manifest(root: str | Path | Storage) -> dict[str, Any]:
@@ -224,12 +226,19 @@ def evaluate_dataset(
             if o.value.textures is not None:
                 textures.setdefault(env_of[o.key], o.value.textures)
     controls = [_with_ratio(c, scores) for c in controls]
+    gains: dict[str, dict[str, Any]] = {}
+    if cfg.depth:  # n's scale against u and v, once per environment, before norm3 is scored
+        from surgemod.evaluation.normal_gain import calibrate_norm3
+
+        scores, gains = calibrate_norm3(scores, lambda rel: report.read_bytes(rel).decode("utf-8"),
+                                        fps_of=lambda c: (c.n_frames - 1) / c.duration_s, max_lag_s=cfg.max_lag_s)  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="surgemod-report-") as tmp:
         local_out = report.local_path() if report.is_local else Path(tmp)
         for env_name, m in modes.items():
             m.save(local_out / f"modes_{env_name}.npz")
         ev = Evaluation(root=Path(data.root), out_dir=local_out, config=cfg, scores=tuple(scores), controls=tuple(controls),
-                        modes=modes, skipped=tuple(skipped), wall_s=time.perf_counter() - t0, textures=textures)  # fmt: skip
+                        modes=modes, skipped=tuple(skipped), wall_s=time.perf_counter() - t0, textures=textures,
+                        normal_gains=gains)  # fmt: skip
         write_report(ev, doc)
         _record_execution(local_out / "run.json", info, outcomes)
         if not report.is_local:

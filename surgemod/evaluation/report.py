@@ -361,6 +361,7 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         "modes": {e: {"k": int(m.n_modes), "freqs_hz": [round(float(f), 6) for f in m.freqs_hz]} for e, m in ev.modes.items()},
         "paper_cc": PAPER_CC,
         "skipped": list(ev.skipped),
+        "normal_gain": dict(getattr(ev, "normal_gains", {}) or {}),
     }  # fmt: skip
     paths = {"json": out / "tables.json", "md": out / "tables.md", "run": out / "run.json"}
     paths["json"].write_text(
@@ -374,6 +375,11 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
           f"component's std and 5–95 % range are at least {frac:g} × the norm's; "
           f"{len(scores)} clips. Std: population, across clips.", "",
           render_markdown(overall, "Validation metrics (paper Table: Complete / Phantom / Ex-Vivo)")]  # fmt: skip
+    if doc["normal_gain"]:
+        md += ["", "RGB-D: n (the force along the camera ray, into the tissue) has its own arbitrary unit; norm3 is "
+               "|(u, v, g·n)| with g fitted once per environment on one clip (surgemod.evaluation.normal_gain): "
+               + "; ".join(f"{ENV_LABELS.get(e, e)} g = {v['gain']:.4g} ({v['clip']})" for e, v in doc["normal_gain"].items())
+               + ". The clip metrics keep the unit-weight figure as norm3_raw."]  # fmt: skip
     for e, t in envs.items():
         md += ["", render_markdown(t, f"{ENV_LABELS.get(e, e)}: Static / Pumping × Normal / Shear")]
     md += ["", "### CC beside the paper", "", paper_comparison(overall), "",

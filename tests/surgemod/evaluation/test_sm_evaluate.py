@@ -355,6 +355,9 @@ def test_rgbd_evaluation_scores_n_and_norm3_beside_the_rgb_only_norm(phantom_dat
     md = (tmp_path / "report" / "tables.md").read_text()
     assert "| n (into the tissue) |" in md and "| Norm3 (u, v, n) |" in md
     doc = json.loads((tmp_path / "report" / "tables.json").read_text())
+    # n's own unit, calibrated once on the environment's first static normal poke, before norm3
+    assert doc["normal_gain"]["phantom"]["clip"] == "phantom_01_force_scale_static" and doc["normal_gain"]["phantom"]["gain"] > 0
+    assert "g = " in md and all("norm3_raw" in s.metrics for s in rgbd.scores)
     assert doc["overall"]["cells"]["ncc"]["n"]["complete"]["n"] == len(rgbd.scores)
     rgb_doc = json.loads((evaluation.out_dir / "tables.json").read_text())
     assert "n" not in rgb_doc["overall"]["cells"]["ncc"] and "| n (into" not in (evaluation.out_dir / "tables.md").read_text()

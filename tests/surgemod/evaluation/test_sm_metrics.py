@@ -121,3 +121,53 @@ def test_resample_marks_frames_outside_the_sensor_span() -> None:
     frames = np.array([-5_000_000, 500_000_000, 1_200_000_000], dtype=np.int64)
     out = resample_to_frames(t_ns, np.ones(len(t_ns)), frames, fps=30.0)
     assert np.isnan(out[0]) and np.isnan(out[2]) and out[1] == pytest.approx(1.0)
+
+
+def test_the_normal_gain_rescales_n_before_norm3_and_only_norm3() -> None:
+    """An estimate whose n is 5× too large against u and v: norm3 at unit weight follows n, the sensor's
+    follows its in-plane shear; the gain fitted on the calibration clip restores it on another clip."""
+    from dataclasses import dataclass
+
+    from surgemod.evaluation.normal_gain import calibrate_norm3
+
+    t = np.arange(300) / 30.0
+    push = np.clip(np.sin(2 * np.pi * 0.2 * t), 0, None)  # normal force
+    drag = np.clip(np.sin(2 * np.pi * 0.5 * t + 1.0), 0, None) * 3.0  # a shear that comes and goes on its own
+    sensor = {"cal": np.stack([0.3 * push, 0.0 * t, push], 1), "shear": np.stack([drag, 0 * t, push], 1)}
+    series = {}
+    for name, s in sensor.items():
+        pred = s * [1.0, 1.0, 5.0]
+        lines = ["t_s,pred_u,pred_v,pred_norm,sensor_u,sensor_v,sensor_norm,raw_u,raw_v,phase,pred_n,sensor_n"]
+        lines += [f"{t[i]},{pred[i, 0]},{pred[i, 1]},0,{s[i, 0]},{s[i, 1]},0,0,0,push,{pred[i, 2]},{s[i, 2]}"
+                  for i in range(len(t))]  # fmt: skip
+        series[name] = "\n".join(lines) + "\n"
+
+    @dataclass(frozen=True)
+    class Score:
+        clip_id: str
+        environment: str
+        variant: str
+        force_type: str
+        series: str
+        metrics: dict
+
+    def unit_norm3(name: str) -> float:
+        p, s = sensor[name] * [1.0, 1.0, 5.0], sensor[name]
+        return compare(np.linalg.norm(p, axis=1), np.linalg.norm(s, axis=1), fps=30.0).ncc
+
+    scores = [Score(n, "phantom", "static", "normal" if n == "cal" else "shear", n,
+                    {"n": {}, "norm3": {"ncc": unit_norm3(n)}}) for n in series]  # fmt: skip
+    out, gains = calibrate_norm3(scores, series.__getitem__, fps_of=lambda s: 30.0, max_lag_s=1.0)
+    assert gains == {"phantom": {"gain": pytest.approx(0.2, rel=1e-6), "clip": "cal"}}
+    shear = out[1].metrics
+    assert shear["norm3_raw"]["ncc"] < 0.95 and shear["norm3"]["ncc"] > 0.999  # the right weights: exact
+
+
+def test_three_columns_add_n_and_norm3() -> None:
+    rng = np.random.default_rng(2)
+    s = rng.standard_normal((200, 3)).cumsum(axis=0)
+    two, three = compare_components(s[:, :2], s[:, :2], fps=30.0), compare_components(s, s, fps=30.0)
+    assert set(two) == {"norm", "u", "v"} and set(three) == {"norm", "u", "v", "n", "norm3"}
+    assert three["n"].ncc == pytest.approx(1.0) and three["norm3"].ncc == pytest.approx(1.0)
+    with pytest.raises(MetricsError, match=r"\(T, 2\) or \(T, 3\)"):
+        compare_components(s[:, :1], s[:, :1], fps=30.0)

@@ -39,9 +39,9 @@ class FilterConfig:
         magnitude, smoothed) or "none" (plain normalised convolution with the reliability only).
     :param sigma_px: Gaussian σ of the normalised convolution and of the contrast window, px (2–4).
     :param eps_rel: ε as a fraction of the mean smoothed certainty (guards division where c ≈ 0).
-    :param depth_sigma_px: the same for w, the depth component of an RGB-D clip (:mod:`surgemod.depth`):
-        wider, since a depth camera's per-pixel noise (an L515's ~0.5 mm is ~2 px of w at 15 cm) is far
-        above the flow's.
+    :param depth_sigma_px: the same for w, the depth component of an RGB-D clip (:mod:`surgemod.depth`).
+        Wider smoothing does not pay, although the depth noise is far above the flow's: it spreads the
+        indentation's bowl (8 px took CC of n on the paper-size ex-vivo clips from 0.77 to 0.72).
     """
 
     weighting: Weighting = "contrast"

@@ -16,21 +16,41 @@ const stallMs = opt("--stall-ms", 0);
 const ws = new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
 const client = new FoxgloveClient({ ws });
 const channels = new Map(); // subscription id -> {topic, schemaName, reader}
-const result = { protocol: null, channels: {}, messages: {}, errors: [], stalled_ms: 0 };
+const result = { protocol: null, channels: {}, messages: {}, errors: [], stalled_ms: 0, advertised: [], status: [] };
+const known = new Set(); // channel ids already subscribed: a re-advertised channel is not subscribed twice
 let received = 0;
 let stalled = false;
 
 client.on("open", () => { result.protocol = ws.protocol; });
 client.on("error", (e) => { result.errors.push(String(e && e.message || e)); });
+// foxglove-sdk 0.30 can refuse a subscription to a channel it has just advertised ("Unknown channel ID: N")
+// when the channel is created while this client connects; a viewer then asks again, as a user would
+const retries = new Map(); // channel id -> tries
+client.on("status", (s) => {
+  result.status.push(`${s.level}: ${s.message}`);
+  const m = /Unknown channel ID: (\d+)/.exec(s.message);
+  const id = m && Number(m[1]);
+  if (id === null || !known.has(id) || (retries.get(id) || 0) >= 5) return;
+  retries.set(id, (retries.get(id) || 0) + 1);
+  setTimeout(() => {
+    const old = [...channels].find(([, c]) => c.id === id);
+    if (!old) return;
+    channels.delete(old[0]); // the refused subscription id was never the server's
+    channels.set(client.subscribe(id), old[1]);
+  }, 50);
+});
 client.on("advertise", (list) => {
   for (const ch of list) {
+    result.advertised.push(ch.topic);
+    if (known.has(ch.id)) continue;
+    known.add(ch.id);
     result.channels[ch.topic] = { encoding: ch.encoding, schemaName: ch.schemaName, schemaEncoding: ch.schemaEncoding, schema: ch.schema };
     let reader = null;
     try {
       reader = new MessageReader(parse(ch.schema, { ros2: true }));
     } catch (e) { result.errors.push(`${ch.topic}: schema: ${e.message}`); }
     const sub = client.subscribe(ch.id);
-    channels.set(sub, { topic: ch.topic, reader });
+    channels.set(sub, { id: ch.id, topic: ch.topic, reader });
     result.messages[ch.topic] = [];
   }
 });

@@ -127,6 +127,8 @@ def test_foxglove_client_sees_the_files_topics_schemas_bytes_and_rates(watched):
     frames = live["messages"]["/camera/color/compressed"]
     raw = [t for t, _ in messages["/camera/color"]]
     live_t = [int(m["t"]) for m in frames]
+    twice = sorted({t for t in live["advertised"] if live["advertised"].count(t) > 1})
+    assert live_t, f"no camera frame reached the viewer; server status {live['status']}, advertised twice: {twice}"
     start = raw.index(live_t[0])
     assert live_t == raw[start : start + len(live_t)]  # every frame from the first one seen, none lost
     assert len(live_t) >= len(raw) // 3

@@ -338,7 +338,7 @@ def test_rgbd_evaluation_scores_n_and_norm3_beside_the_rgb_only_norm(phantom_dat
     for path in sessions:
         r = SessionReader(path)  # every dataset session carries depth, frame for frame with colour
         assert np.array_equal(r.frame_times("/camera/depth")[0], r.frame_times("/camera/color")[0]), path
-    rgbd = evaluate_dataset(phantom_dataset, tmp_path / "report", config=EvaluateConfig(depth=True, plots=False),
+    rgbd = evaluate_dataset(phantom_dataset, tmp_path / "report", config=EvaluateConfig(depth=True, plots=False, only="phantom_0*"),
                             log=lambda line: None)  # fmt: skip
     assert all(m.has_depth for m in rgbd.modes.values()) and not any(m.has_depth for m in evaluation.modes.values())
     rgb = {s.clip_id: s for s in evaluation.scores}

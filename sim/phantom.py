@@ -348,27 +348,27 @@ class Phantom:
         return not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
 
     # ------------------------------------------------------------------ camera
-    def render(self) -> np.ndarray:
-        """Render the camera view now, shape (H, W, 3) uint8 RGB."""
+    def _scene(self) -> mujoco.Renderer:
+        """The renderer with its scene at now (made on first use, so its GL context is the caller's thread's)."""
         if not self._can_render:
             raise RuntimeError("this Phantom was built with render=False")
         if self.renderer is None:
             self.renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
         self.renderer.update_scene(self.data, camera=self._cam)
-        return self.renderer.render().copy()
+        return self.renderer
+
+    def render(self) -> np.ndarray:
+        """Render the camera view now, shape (H, W, 3) uint8 RGB."""
+        return self._scene().render().copy()
 
     def render_depth(self) -> np.ndarray:
         """Depth of the camera view now from MuJoCo's depth buffer, (H, W) float32 m along the optical axis."""
-        if not self._can_render:
-            raise RuntimeError("this Phantom was built with render=False")
-        if self.renderer is None:
-            self.renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
-        self.renderer.update_scene(self.data, camera=self._cam)
-        self.renderer.enable_depth_rendering()
+        renderer = self._scene()
+        renderer.enable_depth_rendering()
         try:
-            return self.renderer.render().astype(np.float32)
+            return renderer.render().astype(np.float32)
         finally:
-            self.renderer.disable_depth_rendering()
+            renderer.disable_depth_rendering()
 
     def camera_matrix(self) -> np.ndarray:
         """Pinhole intrinsics K (3×3, px) of the rendered images, OpenCV convention.

@@ -263,21 +263,24 @@ class SessionIndex:
     def iter_depth(self, start: int, stop: int) -> Iterator[np.ndarray]:
         """The depth of frames start..stop-1, (H, W) float32 m (0 where none), matched by capture stamp.
 
-        A colour frame whose depth frame is missing gets an all-zero (no depth) frame, so a dropped
-        depth frame costs that frame's w, not the clip.
+        Streamed: the depth messages are read in file order beside the frames' stamps, one at a time. A
+        colour frame whose depth frame is missing (or out of order) gets an all-zero (no depth) frame, so
+        a dropped depth frame costs that frame's w, not the clip.
         """
         if stop <= start or self.depth_topic is None:
             return
         lo, hi = int(self.log_ns[start:stop].min()), int(self.log_ns[start:stop].max()) + 1
-        found: dict[int, Any] = {}
-        for _, msg in _decoded(self.path, self.layout, self.depth_topic, starting_at=lo, ending_before=hi):
-            found[_stamp_ns(msg)] = msg
         empty = np.zeros(self.frame_hw, np.float32)
-        for i in range(start, stop):
-            msg = found.pop(int(self.t_ns[i]), None)
-            if msg is None:
+        i = start
+        for _, msg in _decoded(self.path, self.layout, self.depth_topic, starting_at=lo, ending_before=hi):
+            stamp = _stamp_ns(msg)
+            while i < stop and int(self.t_ns[i]) < stamp:  # frames with no depth frame of their own
                 yield empty
-                continue
+                i += 1
+            if i == stop:
+                return
+            if int(self.t_ns[i]) != stamp:
+                continue  # a depth frame of no colour frame here
             try:
                 mm = decode_depth(self.depth_schema, msg)
             except ValueError as exc:
@@ -286,6 +289,9 @@ class SessionIndex:
                 raise InputFileError(self.path, f"{self.depth_topic} is {mm.shape}, the frames {self.frame_hw}: "
                                                 "depth must be aligned to colour")  # fmt: skip
             yield mm.astype(np.float32) * np.float32(0.001)
+            i += 1
+        for _ in range(i, stop):
+            yield empty
 
     def iter_frames(self, start: int, stop: int) -> Iterator[np.ndarray]:
         """Decode frames start..stop-1 (in capture-time order) as (H, W, 3) uint8 RGB."""

@@ -120,3 +120,27 @@ def test_session_without_camera_topic(tmp_path: Path) -> None:
     (tmp_path / "bad.mcap").write_bytes(b"\x89MCAP0\r\n garbage")
     with pytest.raises(InputFileError, match="not a readable MCAP"):
         load_clip(tmp_path / "bad.mcap")
+
+
+def test_a_session_clip_streams_depth_in_step_with_its_frames_and_a_lost_depth_frame_is_a_hole(tmp_path):
+    """``load_session`` gives the clip the session's depth (m) and the camera's fx; a frame whose depth frame
+    was lost gets an all-zero (no depth) frame in its place, and the frames after it keep theirs."""
+    from drivers.base import ImageSample
+    from rig.record.recorder import Recorder, TimeAnchor
+    from surgemod.clip import load_session
+
+    k = np.array([[300.0, 0, 31.5], [0, 300.0, 23.5], [0, 0, 1]])
+    path = tmp_path / "rgbd.mcap"
+    with Recorder(path, anchor=TimeAnchor(monotonic_ns=0, utc_ns=10**18)) as rec:
+        for i in range(6):
+            meta = {"K": k} if i == 2 else {"K": k, "depth": np.full((48, 64), 100 + i, np.uint16)}
+            t = 1_000_000 + i * 33_333_333
+            rec.write_sample("camera", ImageSample(t_device_ns=t, t_host_ns=t, seq=i,
+                                                   image=np.full((48, 64, 3), 10 * i, np.uint8), meta=meta))  # fmt: skip
+    clip = load_session(path)
+    assert clip.has_depth and clip.fx_px == 300.0
+    depth = list(clip.iter_depth())
+    assert len(depth) == 6 and not depth[2].any()
+    assert [float(d[0, 0]) for i, d in enumerate(depth) if i != 2] == pytest.approx([0.100, 0.101, 0.103, 0.104, 0.105])
+    part = list(clip.slice(3, 6).iter_depth())  # a slice reads its own span
+    assert [float(d[0, 0]) for d in part] == pytest.approx([0.103, 0.104, 0.105])

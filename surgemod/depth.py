@@ -11,7 +11,9 @@ the same size would):
     w(p) = fx · (Z_t(p + d(p)) − Z_0(p)) / Z_0(p)        positive: away from the camera, into the tissue
 
 Pixels without depth in either frame (holes: silhouettes, glints, out of range) are unreliable and
-are filled from around them by the same normalised convolution as u and v. The median w of the
+are filled from around them by the same normalised convolution as u and v. Z_0 is the mean of the
+clip's first frames (:func:`mean_depth`; ``FilterConfig.depth_reference_frames``), not frame 0 alone,
+so that one frame's range noise is not a fixed pattern in every w. The median w of the
 reference region is removed with ``global_motion`` (the tissue and its platform moving as one body
 towards the camera is not a local deformation), as the median flow is for u and v.
 
@@ -27,7 +29,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["depth_displacement"]
+__all__ = ["depth_displacement", "mean_depth"]
 
 
 def depth_displacement(depth_t: np.ndarray, depth_0: np.ndarray, flow_px: np.ndarray, *, fx_px: float,
@@ -50,3 +52,19 @@ def depth_displacement(depth_t: np.ndarray, depth_0: np.ndarray, flow_px: np.nda
     z0 = np.where(depth_0 > 0, depth_0, 1.0).astype(np.float32)
     out = np.where(valid, np.float32(fx_px) * (z_t - z0) / z0, np.float32(0.0)).astype(np.float32)
     return out, valid
+
+
+def mean_depth(frames: list[np.ndarray]) -> np.ndarray:
+    """Per-pixel mean of depth frames (0 = no return) over the frames with a return; 0 where under half had one.
+
+    >>> a = np.array([[1.0, 0.0]], np.float32); b = np.array([[3.0, 0.0]], np.float32); c = np.array([[2.0, 2.0]], np.float32)
+    >>> mean_depth([a, b, c]).tolist()
+    [[2.0, 0.0]]
+    """
+    total = np.zeros(frames[0].shape, np.float64)
+    count = np.zeros(frames[0].shape, np.int32)
+    for z in frames:
+        have = z > 0
+        total += np.where(have, z, 0.0)
+        count += have
+    return np.where(2 * count >= len(frames), total / np.maximum(count, 1), 0.0).astype(np.float32)

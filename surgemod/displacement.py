@@ -8,6 +8,7 @@ pixel-equivalent units (:mod:`surgemod.depth`; positive away from the camera, in
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
@@ -15,7 +16,7 @@ import cv2
 import numpy as np
 
 from surgemod.clip import Clip
-from surgemod.depth import depth_displacement
+from surgemod.depth import depth_displacement, mean_depth
 from surgemod.errors import InputFileError
 from surgemod.filtering import FilterConfig, contrast_weight, masked_vector, normalized_convolution
 from surgemod.flow import FlowConfig, ToolMask, iter_flow
@@ -65,9 +66,9 @@ def iter_displacements(
     With ``depth`` (the clip must carry depth and the camera's ``fx_px``) x_t has the third component w.
     """
     assert clip.frame_hw is not None
-    depths = _depth_frames(clip) if depth else None
     mask = check_mask(mask, clip.frame_hw, what="organ mask")
     filtering = filtering or FilterConfig()
+    depths = _depth_frames(clip, filtering.depth_reference_frames) if depth else None
     robust = robust or RobustConfig()
     region = mask if reference is None else check_mask(reference, clip.frame_hw, what="reference region")
     flat = np.flatnonzero(mask.ravel())
@@ -109,29 +110,35 @@ def iter_displacements(
 
 
 class _DepthFrames:
-    """The clip's depth frames in step with its flow frames; the reference one kept for every w."""
+    """The clip's depth frames in step with its flow frames, and the reference depth every w is measured from.
 
-    def __init__(self, clip: Clip):
+    The reference is the mean of the first ``reference_frames`` depth frames (per pixel, over the frames
+    with a return; a hole where fewer than half had one): a single frame's range noise would be one
+    fixed pattern in every w, which the modes turn into a constant offset of n. Those frames are read
+    ahead and then handed out in turn, so the depth is still read once.
+    """
+
+    def __init__(self, clip: Clip, reference_frames: int = 1):
         self.frames = clip.iter_depth()
         self.fx_px = float(clip.fx_px)  # type: ignore[arg-type]
-        self.reference: np.ndarray | None = None
+        self.ahead = list(itertools.islice(self.frames, max(1, reference_frames)))
+        self.reference = mean_depth(self.ahead) if self.ahead else None
 
     def __next__(self) -> tuple[np.ndarray, np.ndarray, float]:
-        z = next(self.frames, None)
-        if z is None:
+        z = self.ahead.pop(0) if self.ahead else next(self.frames, None)
+        if z is None or self.reference is None:
             raise InputFileError("depth", "the clip has fewer depth frames than colour frames")
-        self.reference = z if self.reference is None else self.reference
         return z, self.reference, self.fx_px
 
 
-def _depth_frames(clip: Clip) -> _DepthFrames:
+def _depth_frames(clip: Clip, reference_frames: int) -> _DepthFrames:
     if not clip.has_depth:
         raise InputFileError(clip.source, "RGB-D displacement needs depth aligned to the frames; this clip has none "
                                           "(record with depth, or estimate RGB-only)")  # fmt: skip
     if not clip.fx_px or clip.fx_px <= 0:
         raise InputFileError(clip.source, "RGB-D displacement needs the camera's focal length (a CameraInfo on the "
                                           "camera's info topic); none was found")  # fmt: skip
-    return _DepthFrames(clip)
+    return _DepthFrames(clip, reference_frames)
 
 
 def _w_component(depth: tuple[np.ndarray, np.ndarray, float], ff, moved: list[tuple[float, float]],

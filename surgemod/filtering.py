@@ -42,12 +42,18 @@ class FilterConfig:
     :param depth_sigma_px: the same for w, the depth component of an RGB-D clip (:mod:`surgemod.depth`).
         Wider smoothing does not pay, although the depth noise is far above the flow's: it spreads the
         indentation's bowl (8 px took CC of n on the paper-size ex-vivo clips from 0.77 to 0.72).
+    :param depth_reference_frames: how many of the clip's first frames are averaged into the reference
+        depth Z_0 of w. A single frame's range noise would stay in every w as one fixed pattern, which the
+        modes turn into a constant offset of n (ex-vivo, 0.5 mm noise: n at rest −0.047 against +0.051
+        at the push's peak, and CC of |(u, v, n)| 0.34); 15 frames (0.5 s at 30 fps) took it to 0.89.
+        The clip's first frames are its rest reference, as frame 0 is for the flow.
     """
 
     weighting: Weighting = "contrast"
     sigma_px: float = 3.0
     eps_rel: float = 1e-3
     depth_sigma_px: float = 3.0
+    depth_reference_frames: int = 15
 
     def __post_init__(self) -> None:
         if self.weighting not in ("contrast", "gradient", "none"):
@@ -56,6 +62,9 @@ class FilterConfig:
             raise ConfigError("filter.sigma_px", self.sigma_px, "a number in (0, 50] px")
         if not (0 < self.depth_sigma_px <= 50):
             raise ConfigError("filter.depth_sigma_px", self.depth_sigma_px, "a number in (0, 50] px")
+        k = self.depth_reference_frames
+        if not (isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= 1000):
+            raise ConfigError("filter.depth_reference_frames", k, "a whole number of frames in [1, 1000]")
         if not (0 < self.eps_rel < 1):
             raise ConfigError("filter.eps_rel", self.eps_rel, "a number in (0, 1)")
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from surgemod.depth import depth_displacement
-from surgemod.errors import InputFileError
+from surgemod.errors import ConfigError, InputFileError
 from surgemod.evaluation.metrics import compare
 from surgemod.masks import Roi
 from surgemod.pipeline import ModesPipelineConfig, compute_modes, estimate_forces
@@ -106,3 +106,39 @@ def test_w_follows_the_tracked_point_and_ignores_holes():
     assert not ok[5, 5] and w[5, 5] == 0.0 and ok[5, 3]
     w, ok = depth_displacement(zt, z0, flow, fx_px=100.0, camera_shift_px=(0.0, 1.0))  # the stabiliser moved it
     assert not ok[4, 5] and ok[5, 5]
+
+
+def test_the_reference_depth_averages_the_first_frames_so_its_noise_is_no_fixed_offset_of_w():
+    """A still, textured plane with 0.5 mm of range noise a frame: against frame 0 alone, that frame's
+    noise stays in every w as one pattern (its time mean); against the mean of the first 15 frames it
+    is under half as large, while each frame's own noise is as before."""
+    from surgemod.clip import Clip
+    from surgemod.displacement import iter_displacements
+    from surgemod.filtering import FilterConfig
+
+    rng = np.random.default_rng(3)
+    t, hw = 60, (64, 64)
+    texture = (rng.uniform(40, 215, (16, 16, 3))).astype(np.uint8)
+    frame = np.kron(texture, np.ones((4, 4, 1), np.uint8))
+    depth = (0.2 + rng.normal(0.0, 0.0005, (t, *hw))).astype(np.float32)
+    clip = Clip(frames=np.repeat(frame[None], t, axis=0), fps=30.0, t_ns=np.arange(t, dtype=np.int64) * 33_333_333,
+                depth=depth, fx_px=600.0)  # fmt: skip
+    mask = np.zeros(hw, bool)
+    mask[8:56, 8:56] = True
+    n = int(mask.sum())
+
+    def pattern(frames: int) -> tuple[float, float]:
+        """(rms of w's time mean over frames 20..: the fixed part, mean rms of w per frame)."""
+        ws = [d.x[2 * n:] for d in iter_displacements(clip, mask, depth=True,
+                                                        filtering=FilterConfig(depth_reference_frames=frames))
+              if d.index >= 20]  # fmt: skip
+        ws = np.asarray(ws, np.float64)
+        return float(np.sqrt(np.mean(ws.mean(axis=0) ** 2))), float(np.sqrt(np.mean(ws**2)))
+
+    one, one_total = pattern(1)
+    fifteen, fifteen_total = pattern(15)
+    assert one > 0.05, one  # the noise is there to see: 0.5 mm at 0.2 m is 1.5 px before smoothing
+    assert fifteen < 0.45 * one, (fifteen, one)
+    assert fifteen_total < one_total
+    with pytest.raises(ConfigError, match="depth_reference_frames"):
+        FilterConfig(depth_reference_frames=0)

@@ -65,7 +65,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         kw["environments"] = args.environments
     sweeps = tuple(parse_sweep(s) for s in args.sweep or ())
     cfg = DatasetConfig(size=args.size, seed=args.seed, sweeps=sweeps, realism=args.realism, view=args.view,
-                        **kw)  # fmt: skip
+                        depth=not args.no_depth, **kw)  # fmt: skip
     plan = dataset_plan(cfg.size, seed=cfg.seed, natural_s=cfg.natural_s, environments=cfg.environments)
     if args.only:
         plan = [s for s in plan if any(fnmatch.fnmatch(s.name, g) for g in args.only)]
@@ -128,6 +128,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--realism", choices=["clean", "realistic"], default="realistic",
                    help="the simulated camera: realistic (shot/read noise, gain flicker, vignetting, blur, lens "
                         "distortion, JPEG, a swaying mount) or clean (the renders as they are); default realistic")  # fmt: skip
+    p.add_argument("--no-depth", action="store_true",
+                   help="record colour only, no /camera/depth (smaller files, about a fifth faster; enough for the "
+                        "RGB-only estimator; default: depth too)")  # fmt: skip
     p.add_argument("--view", choices=sorted(CAMERA_VIEWS), default="overhead",
                    help="where the camera stands: overhead (the bench camera) or oblique (close and low, the "
                         "tissue filling the frame, the tool's shaft crossing it); default overhead")  # fmt: skip

@@ -70,8 +70,9 @@ def run_demo(out_dir: Path, *, seconds: float = 6.0, quiet: bool = False, worker
     print(f"recording {len(specs)} simulated sessions (natural motion {max(2.0, seconds):g} s per environment, "
           f"then pokes) → {out_dir}", file=sys.stderr)  # fmt: skip
     execution = ExecutionConfig(workers=workers, progress=False)
-    data = generate_dataset(out_dir, DatasetConfig(size="small", natural_s=max(2.0, seconds)), specs=specs, flat=True,
-                            overwrite=True, log=say, execution=execution)  # fmt: skip
+    # colour only: the demo scores the RGB-only estimator (the paper's), and depth would cost a fifth more time
+    cfg = DatasetConfig(size="small", natural_s=max(2.0, seconds), depth=False)
+    data = generate_dataset(out_dir, cfg, specs=specs, flat=True, overwrite=True, log=say, execution=execution)
     print(inspect_session(out_dir / "demo.mcap").to_text())
     sim = sum(s["session_s"] for s in data.sessions)
     print(f"recorded {len(data.sessions)} sessions: {sim:.0f} s simulated in {data.wall_s:.0f} s wall")

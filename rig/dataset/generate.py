@@ -72,11 +72,16 @@ class DatasetResult:
         return all(s["status"] == "completed" for s in self.sessions)
 
 
-def _request(spec: SessionSpec, env: Environment, phantom: dict[str, Any], realism: str) -> dict[str, Any]:
-    """What a session file is a function of (its hash decides whether ``resume`` may keep the file)."""
+def _request(spec: SessionSpec, env: Environment, phantom: dict[str, Any], realism: str,
+             depth: bool = True) -> dict[str, Any]:  # fmt: skip
+    """What a session file is a function of (its hash decides whether ``resume`` may keep the file).
+
+    Without depth the request says so; with it (the default) it is as before depth was a choice, so the
+    files of a dataset recorded then are kept by ``resume``.
+    """
     return {"spec": {**asdict(spec), "overrides": list(spec.overrides)}, "phantom": phantom,
             "depth_scale": env.depth_scale, "epoch_utc_ns": SIM_EPOCH_UTC_NS, "format": DATASET_VERSION,
-            "camera_realism": realism}  # fmt: skip
+            "camera_realism": realism} | ({} if depth else {"camera_depth": False})  # fmt: skip
 
 
 def generate_dataset(
@@ -115,7 +120,7 @@ def generate_dataset(
     view = {} if cfg.view == "overhead" else {"view": cfg.view}  # overhead: PhantomConfig's own default
     phantoms = {name: {**view, **env.phantom, "width": w, "height": h} for name, env in envs.items()}  # a swept view wins
     folder = {name: "" if flat else name for name in envs}
-    requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment], cfg.realism))
+    requests = {s.name: spec_sha256(_request(s, envs[s.environment], phantoms[s.environment], cfg.realism, cfg.depth))
                 for s in plan}  # fmt: skip
     kept = _complete_sessions(storage, plan, requests) if resume else {}
     for spec in plan:
@@ -158,7 +163,7 @@ def generate_dataset(
     tasks = [Task(key=s.name, fn=record_session, args=(SessionJob(
         spec=s, out=storage.url, folder=folder[s.environment], calibration=env_entries[s.environment]["calibration"],
         phantom=phantoms[s.environment], dataset_seed=cfg.seed, epoch_utc_ns=SIM_EPOCH_UTC_NS, realism=cfg.realism,
-        spec_sha256=requests[s.name]),)) for s in todo]  # fmt: skip
+        depth=cfg.depth, spec_sha256=requests[s.name]),)) for s in todo]  # fmt: skip
     try:
         with open_engine(exe, log=say) as engine:
             info.update(engine.describe())
@@ -222,6 +227,7 @@ def _manifest_doc(cfg: DatasetConfig, envs: dict[str, Any], sessions: list[dict[
         "natural_s": cfg.natural_s,
         "camera_realism": cfg.realism,
         "camera_view": cfg.view,
+        "camera_depth": cfg.depth,
         "sweeps": [{"key": s.key, "values": list(s.texts)} for s in cfg.sweeps],
         "backend": "sim",
         "generator": "rig dataset --sim (rig/dataset/generate.py)",

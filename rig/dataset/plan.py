@@ -109,6 +109,8 @@ class DatasetConfig:
         "realistic" (noise, sway, lens, JPEG; the default) or "clean" (the renders as they are).
     :param view: where the camera stands (:data:`sim.views.CAMERA_VIEWS`): "overhead" (the bench
         camera, the default) or "oblique" (close, low, the tissue filling the frame).
+    :param depth: record the camera's depth beside colour (``/camera/depth``, the default), or not: a
+        dataset for the RGB-only estimator is then smaller and recorded about a fifth faster.
     """
 
     size: str = "small"
@@ -119,6 +121,7 @@ class DatasetConfig:
     sweeps: tuple[Any, ...] = ()
     realism: str = "realistic"
     view: str = "overhead"
+    depth: bool = True
 
     def __post_init__(self) -> None:
         from sim.camera_realism import REALISM_PRESETS

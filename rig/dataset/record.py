@@ -35,7 +35,7 @@ class SessionJob:
     :param phantom: PhantomConfig overrides of the environment (image size included).
     :param epoch_utc_ns: UTC time of simulated time 0 (the dataset's fixed epoch), ns since 1970.
     :param spec_sha256: hash of the request (:func:`rig.dataset.digest.spec_sha256`), kept in the entry.
-    :param realism: the simulated camera's realism preset.
+    :param realism: the simulated camera's realism preset. :param depth: record its depth too.
     """
 
     spec: SessionSpec
@@ -47,6 +47,7 @@ class SessionJob:
     epoch_utc_ns: int
     spec_sha256: str
     realism: str = "realistic"
+    depth: bool = True
 
     @property
     def file(self) -> str:
@@ -72,7 +73,8 @@ def record_session(job: SessionJob) -> dict[str, Any]:
     tags = {"environment": spec.environment, "dataset_role": spec.role, "variant": spec.variant,
             "force_type": spec.force_type or "", "experiment": spec.experiment, "dataset_seed": job.dataset_seed}  # fmt: skip
     try:
-        bench = with_camera_realism(replace(load_bench_config(None), calibration=calibration), job.realism)
+        bench = with_camera_realism(replace(load_bench_config(None), calibration=calibration), job.realism,
+                                    depth=job.depth)  # fmt: skip
         result = run_protocol(protocol, bench, work, seed=spec.seed, phantom_overrides=job.phantom, tags=tags,
                               name=spec.name, anchor_utc_ns=job.epoch_utc_ns)  # fmt: skip
         entry = _session_entry(spec, protocol, result, job.file)
@@ -84,12 +86,14 @@ def record_session(job: SessionJob) -> dict[str, Any]:
     return entry
 
 
-def with_camera_realism(bench: Any, realism: str) -> Any:
-    """The bench with its sim camera on the realism preset ``realism`` (a bench without a camera as is)."""
+def with_camera_realism(bench: Any, realism: str, *, depth: bool = True) -> Any:
+    """The bench with its sim camera on the realism preset ``realism``, with depth or not (a bench without a
+    camera as is)."""
     spec = bench.devices.get("camera")
     if spec is None or not spec.is_sim:
         return bench
-    return replace(bench, devices={**bench.devices, "camera": replace(spec, options={**spec.options, "realism": realism})})
+    options = {**spec.options, "realism": realism, "depth": depth}
+    return replace(bench, devices={**bench.devices, "camera": replace(spec, options=options)})
 
 
 def _session_entry(spec: SessionSpec, protocol: Any, result: Any, file: str) -> dict[str, Any]:

@@ -134,14 +134,17 @@ def test_generate_records_sessions_manifest_and_environment_files(tmp_path) -> N
         and params["tag.variant"] == "static"
     )
     assert params["phantom.width"] == "128"
+    assert doc["camera_depth"] is True and "/camera/depth" in reader.topics  # depth by default
 
 
 def test_the_oblique_view_and_the_inclusion_reach_the_sessions_bundle_and_mask(tmp_path) -> None:
+    """(Recorded without depth, which also shows ``depth=False`` reaching the camera and the manifest.)"""
     from sim.phantom import Phantom, PhantomConfig
 
     spec = SessionSpec(name="inclusion_natural", environment="inclusion", role="modes", protocol="natural_motion",
                        experiment="natural_motion", variant="pumping", overrides=("protocol.lead_in_s=0.5",), seed=3)  # fmt: skip
-    cfg = DatasetConfig(image_hw=(96, 128), environments=("inclusion",), view="oblique", realism="clean")
+    cfg = DatasetConfig(image_hw=(96, 128), environments=("inclusion",), view="oblique", realism="clean",
+                        depth=False)  # fmt: skip
     result = generate_dataset(tmp_path, cfg, specs=[spec], log=lambda _: None)
     assert result.ok
     doc = json.loads(result.manifest.read_text())
@@ -158,6 +161,8 @@ def test_the_oblique_view_and_the_inclusion_reach_the_sessions_bundle_and_mask(t
     assert (mask > 0).mean() > 0.5  # the tissue fills most of an oblique frame
     reader = SessionReader(tmp_path / doc["sessions"][0]["file"])
     assert reader.metadata["parameters"]["phantom.view"] == "oblique"
+    assert doc["camera_depth"] is False and "/camera/color" in reader.topics
+    assert not [t for t in reader.topics if t.startswith("/camera/depth")]
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:

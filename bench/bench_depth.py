@@ -130,6 +130,10 @@ def bench_evaluate(args: argparse.Namespace) -> int:
     docs = {}
     for name, depth in (("rgb", False), ("rgbd", True)):
         report = args.out / f"report_{data.name}_{name}"
+        if name == "rgb" and args.reuse_rgb and (report / "tables.json").is_file():
+            docs[name] = json.loads((report / "tables.json").read_text())
+            print(f"# {name}: the report in {report} reused", flush=True)
+            continue
         t0 = time.perf_counter()
         evaluate_dataset(data, report, config=EvaluateConfig(plots=False, depth=depth), execution=exe, log=lambda _s: None)
         docs[name] = json.loads((report / "tables.json").read_text())
@@ -167,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     e.add_argument("--out", type=Path, default=Path("depth_bench"))
+    e.add_argument("--reuse-rgb", action="store_true",
+                   help="reuse OUT's RGB-only report when there (it does not read depth): only RGB-D is evaluated again")
     a = p.parse_args(argv)
     return bench_record(a) if a.what == "record" else bench_evaluate(a)
 

@@ -4,9 +4,10 @@ The recorder hands every camera frame (with its capture stamp) to :class:`LiveEs
 the same streaming path as ``surgemod estimate`` on its own thread: frame 0 is the rest reference,
 flow → filtering → mask (:func:`surgemod.displacement.iter_displacements` on a clip fed from a
 queue), then the ROI solve of every frame (method A is per frame). Each force is written back
-through the recorder as ``geometry_msgs/msg/Vector3Stamped`` (x = u right, y = v up, z = 0: no
-depth yet) stamped with the frame's capture time, so the file and the live view hold the same
-numbers ``surgemod estimate`` computes from the file afterwards. Every ``overlay_every``-th frame
+through the recorder as ``geometry_msgs/msg/Vector3Stamped`` (x = u right, y = v up, z = n into the
+tissue with RGB-D modes and a camera that sends depth, else 0) stamped with the frame's capture time,
+so the file and the live view hold the same numbers ``surgemod estimate`` computes from the file
+afterwards. With RGB-D modes the first w waits for the frames the reference depth averages (0.5 s). Every ``overlay_every``-th frame
 also gets its force texture drawn over it (``surgemod estimate --texture``'s picture: the per-pixel
 force magnitude as a colour map, cell arrows, the contact-force arrow at the ROI) as a JPEG
 ``sensor_msgs/msg/CompressedImage`` on ``/surgemod/overlay/compressed``, recorded and live. Its colour scale is
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import queue
 import threading
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -38,6 +40,10 @@ OVERLAY_TOPIC = "/surgemod/overlay/compressed"
 #: the live clip's length bound (its times are placeholders; the stamps come with the frames)
 MAX_FRAMES = 1_000_000
 _END = object()
+
+
+class _NoDepth(Exception):
+    """A frame came without depth while the modes are RGB-D."""
 
 
 class LiveEstimate:
@@ -70,9 +76,6 @@ class LiveEstimate:
             )
         except (EstimatorError, ValueError) as exc:
             raise UserError(f"live estimate: {exc}") from None
-        if self.modes.has_depth:
-            raise UserError(f"live estimate: {modes_path} is an RGB-D basis; the live estimate is RGB-only so far "
-                            "(`surgemod modes --no-depth`)")  # fmt: skip
         from surgemod.robust import InstrumentMask, reference_region
 
         self.config = EstimateConfig()  # the defaults of `surgemod estimate`: robust, instruments found
@@ -92,6 +95,10 @@ class LiveEstimate:
         self._block = block_when_full
         self._frames: queue.Queue[Any] = queue.Queue(maxsize=queue_frames)
         self._stamps: list[tuple[int, int]] = []
+        self._colour: deque[np.ndarray] = deque()  # frames taken off the queue, not yet used (the depth reads ahead)
+        self._depth: deque[np.ndarray | None] = deque()
+        self._fx: float | None = None
+        self._ended = False
         self._rec: Any = None
         self._thread: threading.Thread | None = None
         self.estimated = 0
@@ -108,11 +115,13 @@ class LiveEstimate:
     def offer(self, topic: str, schema_name: str, schema_text: bytes, data: bytes, log_time: int) -> None:
         """Recorded messages are not the estimator's business."""
 
-    def offer_image(self, topic: str, image: np.ndarray, *, stamp_ns: int, log_time: int, **_: Any) -> None:
-        """Queue one frame (capture stamp, UTC ns) for the estimate."""
-        if topic != self.camera_topic or self._thread is None:
-            return
-        item = (image, int(stamp_ns), int(log_time))
+    def offer_image(self, topic: str, image: np.ndarray, *, stamp_ns: int, log_time: int,
+                    depth: np.ndarray | None = None, fx_px: float | None = None, **_: Any) -> None:  # fmt: skip
+        """Queue one frame (capture stamp, UTC ns) for the estimate, with its depth (uint16 mm aligned to it)
+        and the camera's focal length in px where the camera sends them."""
+        if topic != self.camera_topic or self._thread is None or self.error:
+            return  # (after an error the estimate has stopped: nothing would take the frame)
+        item = (image, depth, fx_px, int(stamp_ns), int(log_time))
         if self._block:
             self._frames.put(item)
             return
@@ -136,16 +145,32 @@ class LiveEstimate:
         return {"estimated": self.estimated, "dropped": self.dropped, "overlays": self.overlays, "error": self.error}
 
     # ------------------------------------------------------------------ estimator thread
+    def _take(self) -> bool:
+        """Move the next queued frame to the colour and depth sources; False at the end of the session."""
+        item = _END if self._ended else self._frames.get()
+        if item is _END:
+            self._ended = True
+            return False
+        image, depth, fx, stamp, log_time = item
+        self._fx = self._fx or fx
+        if self.overlay_every and len(self._stamps) % self.overlay_every == 0:
+            self._images[len(self._stamps)] = image
+        self._stamps.append((stamp, log_time))
+        self._colour.append(image)
+        self._depth.append(depth)
+        return True
+
     def _source(self, start: int, stop: int) -> Iterator[np.ndarray]:
-        while True:
-            item = self._frames.get()
-            if item is _END:
-                return
-            image, stamp, log_time = item
-            if self.overlay_every and len(self._stamps) % self.overlay_every == 0:
-                self._images[len(self._stamps)] = image
-            self._stamps.append((stamp, log_time))
-            yield image
+        while self._colour or self._take():
+            yield self._colour.popleft()
+
+    def _depth_source(self, start: int, stop: int) -> Iterator[np.ndarray]:
+        """The frames' depth in m, as ``surgemod.session`` reads it from the file (whole mm × 0.001)."""
+        while self._depth or self._take():
+            mm = self._depth.popleft()
+            if mm is None:
+                raise _NoDepth
+            yield np.asarray(mm).astype(np.float32) * np.float32(0.001)
 
     def _run(self) -> None:
         from surgemod.clip import Clip
@@ -156,21 +181,32 @@ class LiveEstimate:
         from surgemod.texture import TextureSolver
 
         h, w = self.modes.mask.shape
+        rgbd: dict[str, Any] = {}
+        if self.modes.has_depth:  # the focal length comes with the first frame
+            if not self._take():
+                return
+            if self._depth[0] is None or not self._fx:
+                self.error = ("the modes are RGB-D (u, v, w) but the camera sends no depth (or no intrinsics): "
+                              "record with depth, or use RGB-only modes (`surgemod modes --no-depth`)")  # fmt: skip
+                return self._drain()
+            rgbd = {"depth": self._depth_source, "fx_px": float(self._fx)}
         clip = Clip(frames=self._source, t_ns=np.arange(MAX_FRAMES, dtype=np.int64), fps=float(self.modes.fps),
-                    frame_hw=(int(h), int(w)), source="live camera")  # fmt: skip
+                    frame_hw=(int(h), int(w)), source="live camera", **rgbd)  # fmt: skip
         cfg = self.config
         solver = TextureSolver(self.modes, fps=clip.fps, config=cfg.solve) if self.overlay_every else None
         lowpass = force_lowpass(cfg.robust, clip.fps)  # the same causal filter as surgemod estimate, frame by frame
         try:
             for d in iter_displacements(clip, self.modes.mask, flow=cfg.flow, filtering=cfg.filtering,
-                                        tool_mask=self.tool_mask, robust=cfg.robust, reference=self.reference):  # fmt: skip
+                                        tool_mask=self.tool_mask, robust=cfg.robust, reference=self.reference,
+                                        depth=self.modes.has_depth):  # fmt: skip
                 x_roi = d.x[self.system.rows][None, :]
                 cf = solve_contact_force(x_roi, self.system, fps=clip.fps, config=cfg.solve)
                 stamp, log_time = self._stamps[d.index]
-                u, v = float(cf.u[0]), float(cf.v[0])
+                force = [float(cf.u[0]), float(cf.v[0])] + ([] if cf.n is None else [float(cf.n[0])])
                 if lowpass is not None:
-                    u, v = (float(c) for c in lowpass(np.array([[u, v]]))[0])
-                self._write(u, v, stamp, log_time, d.index)
+                    force = [float(c) for c in lowpass(np.array([force]))[0]]
+                u, v = force[0], force[1]
+                self._write(u, v, stamp, log_time, d.index, n=force[2] if len(force) == 3 else 0.0)
                 self.estimated += 1
                 image = self._images.pop(d.index, None)
                 if image is not None and solver is not None:
@@ -180,15 +216,21 @@ class LiveEstimate:
                 self.error = str(exc)
         except EstimatorError as exc:  # a frame that does not fit the modes, say
             self.error = str(exc)
+        except _NoDepth:
+            self.error = f"frame {len(self._stamps) - 1} came without depth: the RGB-D estimate stopped there"
         finally:
-            while not self._frames.empty():  # never leave a blocked recorder behind
-                self._frames.get_nowait()
+            self._drain()
 
-    def _write(self, u: float, v: float, stamp_utc: int, log_utc: int, index: int) -> None:
+    def _drain(self) -> None:
+        """Empty the queue: never leave a blocked recorder behind."""
+        while not self._frames.empty():
+            self._frames.get_nowait()
+
+    def _write(self, u: float, v: float, stamp_utc: int, log_utc: int, index: int, *, n: float = 0.0) -> None:
         from rig.record import messages as msgs
 
         rec = self._rec
-        msg = {"header": msgs.header(stamp_utc, "camera"), "vector": {"x": u, "y": v, "z": 0.0}}
+        msg = {"header": msgs.header(stamp_utc, "camera"), "vector": {"x": u, "y": v, "z": n}}
         to_host = rec.anchor.monotonic_ns - rec.anchor.utc_ns
         rec.write_raw(FORCE_TOPIC, "force", msg, t_host_ns=log_utc + to_host, t_capture_ns=stamp_utc + to_host,
                       seq=index)  # fmt: skip

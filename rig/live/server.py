@@ -198,9 +198,10 @@ class LiveServer:
         self._enqueue(topic, _Message(topic, schema_name, schema_text, data, log_time))
 
     def offer_image(
-        self, topic: str, image: np.ndarray, *, stamp_ns: int, log_time: int, frame_id: str = "camera"
+        self, topic: str, image: np.ndarray, *, stamp_ns: int, log_time: int, frame_id: str = "camera", **_: Any
     ) -> None:
-        """Queue one camera frame (H, W, 3) uint8 RGB, sent as a downscaled JPEG while watched."""
+        """Queue one camera frame (H, W, 3) uint8 RGB, sent as a downscaled JPEG while watched (its depth, offered
+        for the live estimate, is not sent: 600 kB a frame)."""
         if topic in self._channels and not self._is_watched(topic):
             return  # nobody looks: spare the JPEG encoding
         self._enqueue(topic, _Frame(topic, image, stamp_ns, frame_id, log_time))

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mcap.writer import CompressionType
 
 from drivers.base import (
@@ -316,8 +317,10 @@ class Recorder:
         if k is not None:
             info = msgs.camera_info_msg(width, height, k, t_cap, distortion=sample.meta.get("D"))
             self._put(f"{base}/info", "info", info, t_log, t_cap, seq)
-        if self._live is not None:  # the live view gets its own (downscaled JPEG) copy of the frame
-            self._live.offer_image(f"{base}/color/compressed", image, stamp_ns=t_cap, log_time=t_log)
+        if self._live is not None:  # the live view gets its own (downscaled JPEG) copy; the live estimate the depth too
+            fx = None if k is None else float(np.asarray(k, np.float64).reshape(-1)[0])
+            self._live.offer_image(f"{base}/color/compressed", image, stamp_ns=t_cap, log_time=t_log,
+                                   depth=sample.meta.get("depth"), fx_px=fx)  # fmt: skip
         if self._image_encoder is not None:
             encoder = self._image_encoder
 

@@ -2,8 +2,9 @@
 
 A small simulated session (160×120 camera, so the flow is cheap) is recorded with the live estimate
 and the live server beside the recorder; then ``surgemod estimate`` runs on the file. Every frame's
-``/surgemod/force`` (u, v, capture stamp) must equal the offline estimate's row for that frame.
-The modes are a seeded random orthonormal basis on a box mask: equality does not need physical modes.
+``/surgemod/force`` (u, v, capture stamp; with RGB-D modes n in z) must equal the offline estimate's
+row for that frame. The modes are a seeded random orthonormal basis on a box mask: equality does not
+need physical modes.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ def _synthetic_modes(path, *, k: int = 6, channels: int = 2):
 
 
 @pytest.mark.slow
-def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
+@pytest.mark.parametrize("channels", [2, 3], ids=["rgb", "rgbd"])
+def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path, channels):
     from rig.live import LiveConfig, LiveServer
     from rig.live.estimate import FORCE_TOPIC, OVERLAY_TOPIC, LiveEstimate, LiveTee
     from rig.record.sim_session import PokeSessionConfig, run_poke_session
@@ -43,7 +45,7 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
     from surgemod.cli import main as surgemod_main
     from surgemod.pipeline import read_forces_csv
 
-    modes = _synthetic_modes(tmp_path / "modes.npz")
+    modes = _synthetic_modes(tmp_path / "modes.npz", channels=channels)
     out = tmp_path / "poke.mcap"
     server = LiveServer(LiveConfig(port=0)).start()
     estimate = LiveEstimate(modes, ROI, block_when_full=True)
@@ -57,6 +59,9 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         live = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.vector.x, m.vector.y, m.header.frame_id)
                 for _, _, _, m in reader.iter_decoded_messages(topics=[FORCE_TOPIC])]  # fmt: skip
+        f.seek(0)
+        live_z = [m.vector.z for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+            topics=[FORCE_TOPIC])]  # fmt: skip
         f.seek(0)
         overlays = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.format, bytes(m.data))
                     for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
@@ -92,12 +97,27 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path):
     np.testing.assert_allclose([u for _, u, _, _ in live], offline["u"], rtol=1e-7, atol=2e-7 * scale)
     np.testing.assert_allclose([v for _, _, v, _ in live], offline["v"], rtol=1e-7, atol=2e-7 * scale)
     assert np.abs(offline["u"]).max() + np.abs(offline["v"]).max() > 0  # not all zeros: the phantom moves
+    if channels == 3:  # n in z, as `surgemod estimate` writes it from the recorded depth
+        n_scale = max(1e-12, float(np.max(np.abs(offline["n"]))))
+        np.testing.assert_allclose(live_z, offline["n"], rtol=1e-7, atol=2e-7 * max(scale, n_scale))
+        assert n_scale > 0 and np.std(offline["n"]) > 0
+    else:
+        assert "n" not in offline and set(live_z) == {0.0}
 
 
-def test_rgbd_modes_are_refused_by_the_rgb_only_live_estimate(tmp_path):
-    from rig.errors import UserError
+def test_rgbd_modes_on_a_camera_without_depth_stop_the_estimate_with_one_line_and_not_the_recording(tmp_path):
     from rig.live.estimate import LiveEstimate
+    from rig.record.sim_session import PokeSessionConfig, run_poke_session
+    from rig.session.reader import SessionReader
+    from sim.phantom import PhantomConfig
 
-    path = _synthetic_modes(tmp_path / "rgbd.npz", channels=3)
-    with pytest.raises(UserError, match="is an RGB-D basis; the live estimate is RGB-only"):
-        LiveEstimate(path, ROI)
+    estimate = LiveEstimate(_synthetic_modes(tmp_path / "rgbd.npz", channels=3), ROI, block_when_full=True,
+                            queue_frames=4)  # fmt: skip
+    out = tmp_path / "colour_only.mcap"
+    cfg = PokeSessionConfig(seconds=1.0, phantom=PhantomConfig(width=HW[1], height=HW[0]), camera_depth=False,
+                            poke=False)  # fmt: skip
+    run_poke_session(out, cfg, live=estimate)  # a blocked queue would hang here
+    stats = estimate.stats()
+    assert stats["estimated"] == 0 and "the camera sends no depth" in stats["error"]
+    assert "\n" not in stats["error"]
+    assert SessionReader(out).frame_times("/camera/color")[0].size >= 29  # every frame recorded all the same

@@ -31,7 +31,7 @@ from rig.record import messages as msgs
 from surgemod.session import decode_depth  # the estimator's reader: one decoder for both
 
 __all__ = ["DEPTH_FORMATS", "DEPTH_SCHEMAS", "decode_depth", "depth_image_msg", "depth_messages", "depth_metadata",
-           "depth_png_msg"]
+           "depth_mm", "depth_mm_or_none", "depth_png_msg"]
 
 DepthFormat = Literal["raw", "png"]
 DEPTH_FORMATS: tuple[str, ...] = get_args(DepthFormat)
@@ -68,6 +68,14 @@ def depth_mm(sample: ImageSample) -> np.ndarray | None:
     if depth.dtype == np.uint16 and abs(scale - 0.001) < 1e-12:
         return depth
     return np.clip(np.rint(depth.astype(np.float64) * (scale / 0.001)), 0, 65535).astype(np.uint16)
+
+
+def depth_mm_or_none(sample: ImageSample) -> np.ndarray | None:
+    """:func:`depth_mm`, or None for a malformed depth (the writer counts that one; a live sink just gets none)."""
+    try:
+        return depth_mm(sample)
+    except ValueError:
+        return None
 
 
 def depth_messages(sample: ImageSample, t_ns: int, fmt: str = "raw", *, frame_id: str = "camera"

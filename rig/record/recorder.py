@@ -40,7 +40,7 @@ from drivers.threads import join_started
 from rig.errors import RecorderError
 from rig.record import messages as msgs
 from rig.record.clockonline import OnlineClock
-from rig.record.depth_codec import depth_messages, depth_metadata
+from rig.record.depth_codec import depth_messages, depth_metadata, depth_mm_or_none
 from rig.record.live_tee import LiveSink, Ros2TeeWriter
 from rig.record.messages import TOPIC_TYPES
 from rig.record.recover import marker_path
@@ -320,7 +320,7 @@ class Recorder:
         if self._live is not None:  # the live view gets its own (downscaled JPEG) copy; the live estimate the depth too
             fx = None if k is None else float(np.asarray(k, np.float64).reshape(-1)[0])
             self._live.offer_image(f"{base}/color/compressed", image, stamp_ns=t_cap, log_time=t_log,
-                                   depth=sample.meta.get("depth"), fx_px=fx)  # fmt: skip
+                                   depth=depth_mm_or_none(sample), fx_px=fx)  # fmt: skip
         if self._image_encoder is not None:
             encoder = self._image_encoder
 

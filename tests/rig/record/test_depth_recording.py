@@ -85,7 +85,8 @@ def test_depth_in_camera_units_is_stored_in_millimetres_losslessly(tmp_path, dep
     units[:5] = 0  # no return
     path = tmp_path / f"{depth_format}.mcap"
     encoder = ImageEncoder(ImageStorage(depth_format=depth_format))
-    with Recorder(path, anchor=TimeAnchor(monotonic_ns=0, utc_ns=10**18), image_encoder=encoder) as rec:
+    live = _LiveDepth()
+    with Recorder(path, anchor=TimeAnchor(monotonic_ns=0, utc_ns=10**18), image_encoder=encoder, live=live) as rec:
         for k in range(3):
             rec.write_sample("camera", ImageSample(
                 t_device_ns=k * 33_000_000, t_host_ns=k * 33_000_000 + 1000, seq=k,
@@ -98,6 +99,28 @@ def test_depth_in_camera_units_is_stored_in_millimetres_losslessly(tmp_path, dep
     want = [np.rint((units + k) * 0.25).astype(np.uint16) for k in range(3)]
     assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
     assert json.loads(r.metadata["depth"][topic])["camera_depth_scale_m"] == 0.00025
+    # a live sink (the live estimate) is handed the same millimetres as the file, and the focal length
+    assert all(np.array_equal(g, w) for g, w in zip(live.depth, want, strict=True)) and live.fx == [K[0][0]] * 3
+
+
+class _LiveDepth:
+    """A live sink that keeps the depth and focal length the recorder offers with each frame."""
+
+    def __init__(self):
+        self.depth, self.fx = [], []
+
+    def offer(self, *args, **kw):
+        pass
+
+    def offer_image(self, topic, image, *, stamp_ns, log_time, depth=None, fx_px=None, **_):
+        self.depth.append(depth)
+        self.fx.append(fx_px)
+
+    def flush(self, timeout_s=2.0):
+        return True
+
+    def stats(self):
+        return {}
 
 
 @pytest.mark.subprocess

@@ -129,7 +129,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the simulated camera: realistic (shot/read noise, gain flicker, vignetting, blur, lens "
                         "distortion, JPEG, a swaying mount) or clean (the renders as they are); default realistic")  # fmt: skip
     p.add_argument("--no-depth", action="store_true",
-                   help="record colour only, no /camera/depth (smaller files, about a fifth faster; enough for the "
+                   help="record colour only, no /camera/depth (smaller files, faster to record; enough for the "
                         "RGB-only estimator; default: depth too)")  # fmt: skip
     p.add_argument("--view", choices=sorted(CAMERA_VIEWS), default="overhead",
                    help="where the camera stands: overhead (the bench camera) or oblique (close and low, the "

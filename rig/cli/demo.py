@@ -70,7 +70,7 @@ def run_demo(out_dir: Path, *, seconds: float = 6.0, quiet: bool = False, worker
     print(f"recording {len(specs)} simulated sessions (natural motion {max(2.0, seconds):g} s per environment, "
           f"then pokes) → {out_dir}", file=sys.stderr)  # fmt: skip
     execution = ExecutionConfig(workers=workers, progress=False)
-    # colour only: the demo scores the RGB-only estimator (the paper's), and depth would cost a fifth more time
+    # colour only: the demo scores the RGB-only estimator (the paper's); depth cost its recording 8 % more time
     cfg = DatasetConfig(size="small", natural_s=max(2.0, seconds), depth=False)
     data = generate_dataset(out_dir, cfg, specs=specs, flat=True, overwrite=True, log=say, execution=execution)
     print(inspect_session(out_dir / "demo.mcap").to_text())

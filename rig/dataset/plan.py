@@ -110,7 +110,8 @@ class DatasetConfig:
     :param view: where the camera stands (:data:`sim.views.CAMERA_VIEWS`): "overhead" (the bench
         camera, the default) or "oblique" (close, low, the tissue filling the frame).
     :param depth: record the camera's depth beside colour (``/camera/depth``, the default), or not: a
-        dataset for the RGB-only estimator is then smaller and recorded about a fifth faster.
+        dataset for the RGB-only estimator is then smaller and faster to record (one simulated session: 0.84
+        against 0.68 sim s per wall s; the demo's 8 sessions on 2 workers: 0.89 against 0.82).
     """
 
     size: str = "small"

@@ -192,7 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("doctor", help="quality report of a session with a pass/fail verdict",
                        description="Per stream: effective rate, capture-time jitter, sequence gaps and lost "
                                    "samples, clock-fit residuals, drift and resets; F/T bias drift between "
-                                   "rest phases; pressure tracking error; damaged or torn records. Exit code 0 "
+                                   "rest phases; pressure tracking error; colour frames without depth and the share of pixels with no depth "
+                                   "return (RGB-D cameras); damaged or torn records. Exit code 0 "
                                    "on pass, 1 on fail, 4 on fail because the file was never closed or some "
                                    "recorded messages could not be read (torn or damaged); 2 for a file that "
                                    "is not MCAP.")

@@ -1,4 +1,5 @@
-"""Quality report of a session: rates, jitter, gaps, drops, clock fits, F/T bias drift, pressure tracking.
+"""Quality report of a session: rates, jitter, gaps, drops, clock fits, F/T bias drift, pressure tracking,
+and for an RGB-D camera its depth (colour frames without depth, the share of pixels with no return).
 
 ``rig doctor F [--json]`` prints it with a pass/fail verdict and the reasons, against thresholds that
 can come from a TOML file. Everything is computed from the file alone.
@@ -36,6 +37,9 @@ class Thresholds:
     :param max_ft_bias_drift_n: change of the resting F/T force between rest phases.
     :param max_pressure_rms_bar: RMS of measured − commanded pressure outside the settling windows.
     :param pressure_settle_s: time after each setpoint change excluded from tracking error.
+    :param max_depth_missing_fraction: colour frames without their depth frame, over the colour frames.
+        (The share of pixels with no depth return is reported, not judged: it counts whatever lies beyond
+        the camera's range around the tissue, as the simulated bench's empty surroundings.)
     """
 
     max_drop_fraction: float = 0.001
@@ -46,6 +50,7 @@ class Thresholds:
     max_ft_bias_drift_n: float = 0.2
     max_pressure_rms_bar: float = 0.03
     pressure_settle_s: float = 0.15
+    max_depth_missing_fraction: float = 0.001
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Thresholds:
@@ -96,6 +101,7 @@ class Report:
     partial: bool = False
     thresholds: dict[str, Any] = field(default_factory=dict)
     damaged: list[dict[str, Any]] = field(default_factory=list)
+    depth: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -112,6 +118,10 @@ class Report:
             lines.append(f"  F/T bias drift between rest phases: {self.ft_bias_drift_n:.3f} N")
         if self.pressure_rms_bar is not None:
             lines.append(f"  pressure tracking RMS error: {self.pressure_rms_bar * 1000:.1f} mbar")
+        if (d := self.depth) is not None:
+            lines.append(f"  depth {d['topic']}: {d['frames']} frames for {d['colour_frames']} colour frames, "
+                         f"{d['missing']} without depth; no return in {d['hole_fraction_mean']:.1%} of the pixels "
+                         f"(worst frame {d['hole_fraction_max']:.1%}, {d['frames_sampled']} frames looked at)")
         lines += [f"  - {r}" for r in self.reasons]
         return "\n".join(lines)
 
@@ -200,6 +210,24 @@ def _pressure_tracking(reader: SessionReader, settle_s: float) -> float | None:
     return float(np.sqrt(np.mean(err**2)))
 
 
+def _depth_quality(reader: SessionReader, colour: str = "/camera/color", max_sampled: int = 300) -> dict[str, Any] | None:
+    """Depth beside the colour frames, or None without depth: colour frames with no depth frame within half a
+    frame (by capture time), and the share of no-return pixels over up to ``max_sampled`` evenly spaced frames."""
+    topic = reader.depth_topic()
+    if topic is None or colour not in reader.topics:
+        return None
+    t_colour, _ = reader.frame_times(colour)
+    t_depth, _ = reader.frame_times(topic)
+    period_s = float(np.median(np.diff(t_colour))) / 1e9 if len(t_colour) > 1 else 1.0 / 30
+    missing = int(np.sum(reader.match_frames(t_colour, topic, max_gap_s=period_s / 2) < 0))
+    every = max(1, -(-len(t_depth) // max_sampled))
+    holes = [float(np.mean(d == 0)) for i, (_, _, d) in enumerate(reader.iter_depth(topic)) if i % every == 0]
+    return {"topic": topic, "frames": int(len(t_depth)), "colour_frames": int(len(t_colour)), "missing": missing,
+            "missing_fraction": missing / max(1, len(t_colour)), "frames_sampled": len(holes),
+            "hole_fraction_mean": float(np.mean(holes)) if holes else 1.0,
+            "hole_fraction_max": float(np.max(holes)) if holes else 1.0}  # fmt: skip
+
+
 def diagnose(path: str | Path, thresholds: Thresholds | None = None) -> Report:
     """Compute the quality report of one session file."""
     th = thresholds or Thresholds()
@@ -230,12 +258,16 @@ def diagnose(path: str | Path, thresholds: Thresholds | None = None) -> Report:
     if rms is not None and rms > th.max_pressure_rms_bar:
         reasons.append(f"/regulator/pressure: tracking RMS error {rms * 1000:.1f} mbar "
                        f"> {th.max_pressure_rms_bar * 1000:.0f} mbar")
+    depth = _depth_quality(reader)
+    if depth is not None and depth["missing_fraction"] > th.max_depth_missing_fraction:
+        reasons.append(f"{depth['topic']}: {depth['missing']} of {depth['colour_frames']} colour frames have no depth "
+                       f"({depth['missing_fraction']:.2%} > {th.max_depth_missing_fraction:.2%})")
     reasons += [f"damaged: {d.describe()}" for d in reader.damaged if d.loses_messages]
     if not reader.closed:
         reasons.append("file was not closed: run `rig recover` first")
     return Report(path=str(path), verdict="fail" if reasons else "pass", reasons=reasons or ["all checks passed"],
                   streams=streams, ft_bias_drift_n=bias, pressure_rms_bar=rms, partial=reader.partial,
-                  thresholds=asdict(th), damaged=[d.to_json() for d in reader.damaged])
+                  thresholds=asdict(th), damaged=[d.to_json() for d in reader.damaged], depth=depth)
 
 
 def save_sidecar(report: Report) -> Path:

@@ -162,3 +162,22 @@ def test_a_frame_with_malformed_depth_is_counted_not_fatal(tmp_path):
     assert rec.dropped["/camera/depth"] == 1 and rec.encode_errors["/camera/depth"] == 1
     assert "frame seq 1: depth must be (H, W)" in rec.last_encode_error
     assert [s for _, _, s in SessionReader(path).iter_depth()] and SessionReader(path).closed
+
+
+def test_doctor_names_colour_frames_without_depth_and_reports_the_no_return_share(tmp_path):
+    from rig.session.doctor import diagnose
+
+    path = tmp_path / "gap.mcap"
+    depth = np.full((4, 4), 500, np.uint16)
+    depth[0] = 0  # a quarter of the pixels without a return
+    with Recorder(path, image_encoder=ImageEncoder()) as rec:
+        for k in range(8):
+            meta = {"depth": depth if k != 5 else np.zeros((4, 4, 2), np.uint16)}  # frame 5's depth is malformed
+            rec.write_sample("camera", ImageSample(t_device_ns=k * 33_333_333, t_host_ns=k * 33_333_333 + 1000, seq=k,
+                                                   image=np.zeros((4, 4, 3), np.uint8), meta=meta))  # fmt: skip
+    report = diagnose(path)
+    d = report.depth
+    assert d is not None and (d["frames"], d["colour_frames"], d["missing"]) == (7, 8, 1)
+    assert d["hole_fraction_mean"] == pytest.approx(0.25) and d["frames_sampled"] == 7
+    assert report.verdict == "fail" and "/camera/depth: 1 of 8 colour frames have no depth" in report.reasons[0]
+    assert "no return in 25.0% of the pixels" in report.to_text()

@@ -319,7 +319,7 @@ def _estimate_run(a: argparse.Namespace) -> int:
         ph = [e for e in clip.events if e.kind == "phase"]
         spans = [((e.t_ns - t0) / 1e9, ((ph[i + 1].t_ns if i + 1 < len(ph) else int(result.t_ns[-1])) - t0) / 1e9,
                   e.detail) for i, e in enumerate(ph)]  # fmt: skip
-        plot_force_comparison(t_s, result.norm, a.plot, phases=spans, title=f"{a.input} method {a.method}")
+        plot_force_comparison(t_s, result.norm, a.plot, phases=spans, title=f"{a.input} method {a.method}", also=None if result.n is None else {"n": result.n})
     for warning in result.warnings():
         print(f"warning: {warning}", file=sys.stderr)
     _say(a, f"{a.out}: {len(result.t_ns)} frames, method {a.method}, peak |F| {float(result.norm.max()):.4g} (a.u.)")

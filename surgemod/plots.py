@@ -47,16 +47,20 @@ def plot_force_comparison(
     phases: Sequence[tuple[float, float, str]] = (),
     title: str = "",
     label: str = "norm",
+    also: dict[str, np.ndarray] | None = None,
 ) -> Path:
     """z-scored predicted (and sensor) force against time, with rest/push/lock/release shading.
 
     :param t_s: ndarray, shape (T,), seconds. :param phases: (start_s, end_s, name) spans.
+    :param also: more predicted series to draw beside it, by label (an RGB-D estimate's n, say).
     """
     fig = _figure(8, 3)
     ax = fig.add_subplot(111)
     for t0, t1, name in phases:
         ax.axvspan(t0, t1, color=PHASE_COLOURS.get(name, "#eeeeee"), alpha=0.6, lw=0, label=name)
     ax.plot(t_s, _z(predicted), color="#c0392b", lw=1.5, label=f"predicted {label}")
+    for (name, series), colour in zip((also or {}).items(), ("#27ae60", "#8e44ad", "#d35400"), strict=False):
+        ax.plot(t_s, _z(series), color=colour, lw=1.2, label=f"predicted {name}")
     if sensor is not None:
         ax.plot(t_s, _z(sensor), color="#2c3e50", lw=1.2, ls="--", label=f"sensor {label}")
     ax.set_xlabel("time [s]")

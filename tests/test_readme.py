@@ -91,5 +91,5 @@ def test_runnable_blocks_run_as_written_in_an_empty_folder(tmp_path):
     assert list(rows[0]) == ["t_ns", "t_s", "u", "v", "norm", "reliable_fraction", "n", "norm3"]
     assert len(rows) > 100 and all(float(r["norm"]) >= 0 for r in rows)
     assert all(float(r["norm3"]) >= float(r["norm"]) for r in rows)
-    assert (tmp_path / "results" / "forces.json").is_file()
+    assert (tmp_path / "results" / "forces.json").is_file() and (tmp_path / "results" / "forces.png").stat().st_size > 1000
     assert list((tmp_path / "sessions").glob("force_scale_*.mcap"))

@@ -20,6 +20,12 @@ def test_figures_are_written(tmp_path: Path) -> None:
     )
     with Image.open(p) as img:
         assert img.size == (800, 300)
+        plain = np.asarray(img.convert("RGB"))
+    with Image.open(plot_force_comparison(t, np.sin(t), tmp_path / "n.png", sensor=np.sin(t - 0.2),
+                                          also={"n": np.cos(t)})) as img:  # fmt: skip
+        green = np.asarray(img.convert("RGB"))
+    is_green = (green[..., 1] > 150) & (green[..., 0] < 80) & (green[..., 2] < 130)  # the n line's #27ae60
+    assert is_green.sum() > 200 and ((plain[..., 1] > 150) & (plain[..., 0] < 80) & (plain[..., 2] < 130)).sum() < 20
     f = np.fft.rfftfreq(120, 1 / 30)
     s = plot_spectrum(f, 1.0 / (1 + f**2), f[1:21], tmp_path / "s.png")
     assert s.stat().st_size > 1000

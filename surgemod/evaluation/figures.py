@@ -118,6 +118,14 @@ def write_figures(ev: Any, out: str | Path) -> dict[str, Path]:
             phases=phase_spans(d["t_s"], d["phase"]),
             title=f"{s.clip_id}: CC {m['ncc']:.3f} at lag {m['lag_s']:+.2f} s", label="|F| image space",
         )  # fmt: skip
+        if "pred_n" in d and "n" in s.metrics:  # an RGB-D evaluation: n against the sensor's, beside it
+            ok_n = np.isfinite(d["sensor_n"])
+            mn = s.metrics["n"]
+            paths[f"{name}_n"] = plot_force_comparison(
+                d["t_s"][ok_n], d["pred_n"][ok_n], out / f"{name}_n.png", sensor=d["sensor_n"][ok_n],
+                phases=phase_spans(d["t_s"], d["phase"]), label="n (into the tissue)",
+                title=f"{s.clip_id}: CC of n {mn['ncc']:.3f} at lag {mn['lag_s']:+.2f} s",
+            )  # fmt: skip
     paths.update(_spectrum(ev, out))
     paths.update(_control(ev, out))
     for env, (frames, textures, titles, mask) in getattr(ev, "textures", {}).items():

@@ -7,6 +7,7 @@ window, anti-aliased resampling) are tested in test_sm_metrics.py; here: what th
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import cv2
@@ -361,3 +362,8 @@ def test_rgbd_evaluation_scores_n_and_norm3_beside_the_rgb_only_norm(phantom_dat
     assert doc["overall"]["cells"]["ncc"]["n"]["complete"]["n"] == len(rgbd.scores)
     rgb_doc = json.loads((evaluation.out_dir / "tables.json").read_text())
     assert "n" not in rgb_doc["overall"]["cells"]["ncc"] and "| n (into" not in (evaluation.out_dir / "tables.md").read_text()
+    from surgemod.evaluation.figures import write_figures
+
+    figures = write_figures(rgbd, tmp_path / "figures")  # n against the sensor's, beside each clip's norm
+    assert {f"comparison_{Path(s.series).stem}_n" for s in rgbd.scores} <= set(figures)
+    assert all(figures[f"comparison_{Path(s.series).stem}_n"].stat().st_size > 1000 for s in rgbd.scores)

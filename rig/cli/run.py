@@ -170,10 +170,10 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "sessions",
         help="list recorded sessions with protocol, parameters, duration and quality",
-        description="List the sessions under DIR: protocol, status, duration, quality verdict (from rig doctor) "
-        "and parameters. Filter with --protocol and --where KEY=VALUE (KEY is a parameter such as "
-        "pumping.enabled, trials.0.force_n, seed or tag.environment; a bare last part like force_n "
-        "matches any trial).",
+        description="List the sessions under DIR: protocol, status, duration, quality verdict (from rig doctor), "
+        "whether it carries depth, and parameters. Filter with --protocol and --where KEY=VALUE (KEY is a "
+        "parameter such as pumping.enabled, trials.0.force_n, seed or tag.environment, or depth; a bare last "
+        "part like force_n matches any trial): --where depth=true lists the sessions an RGB-D estimate can use.",
     )
     p.add_argument("dir", nargs="?", default=".", help="directory to scan recursively (default: .)")
     p.add_argument("--json", action="store_true", help="machine-readable output")

@@ -32,6 +32,7 @@ class SessionEntry:
     :param status: the runner's verdict (completed, aborted, tripped, error), ``partial`` for a file
         that was never closed, ``unreadable`` when it could not be read at all (``problem`` says why).
     :param quality: the ``rig doctor`` verdict, or None when the session has not been checked.
+    :param depth: the session carries a depth stream (``/camera/depth`` raw or PNG): an RGB-D estimate can use it.
     """
 
     path: Path
@@ -43,6 +44,7 @@ class SessionEntry:
     quality: str | None
     parameters: dict[str, Any] = field(default_factory=dict)
     problem: str = ""
+    depth: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -55,6 +57,7 @@ class SessionEntry:
             "quality": self.quality,
             "parameters": self.parameters,
             "problem": self.problem,
+            "depth": self.depth,
         }
 
     def match_keys(self) -> dict[str, Any]:
@@ -65,6 +68,7 @@ class SessionEntry:
             "experiment": self.experiment,
             "status": self.status,
             "quality": self.quality,
+            "depth": self.depth,
         }
 
 
@@ -121,6 +125,7 @@ def read_entry(path: str | Path) -> SessionEntry:
         summary=proto.get("summary", ""), status=status, duration_s=duration,
         quality=_verdict(metadata.get("quality")) or _sidecar_verdict(p),
         parameters={k: _value(v) for k, v in metadata.get("parameters", {}).items()},
+        depth=summary is not None and any(c.topic.endswith(("/depth", "/depth/compressed")) for c in summary.channels.values()),
     )  # fmt: skip
 
 
@@ -209,11 +214,12 @@ def format_table(entries: Sequence[SessionEntry], *, root: Path | None = None) -
                 e.status,
                 f"{e.duration_s:.1f}",
                 e.quality or "-",
+                "yes" if e.depth else "-",
                 str(seed),
                 e.summary or e.problem,
             )
         )
-    head = ("session", "protocol", "status", "dur s", "quality", "seed", "parameters")
+    head = ("session", "protocol", "status", "dur s", "quality", "depth", "seed", "parameters")
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head) - 1)]
     lines = [
         "  ".join(c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)) + "  " + r[-1]

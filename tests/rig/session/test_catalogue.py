@@ -172,3 +172,18 @@ def test_doctor_sidecar_verdict_is_listed(tmp_path):
     assert read_entry(path).quality is None
     (tmp_path / "s.mcap.quality.json").write_text(json.dumps({"verdict": "fail", "reasons": ["x"]}))
     assert read_entry(path).quality == "fail"
+
+
+def test_the_catalogue_says_which_sessions_carry_depth_and_filters_on_it(tmp_path):
+    from rig.record.sim_session import PokeSessionConfig, run_poke_session
+    from sim.phantom import PhantomConfig
+
+    for name, depth in (("rgbd.mcap", True), ("colour.mcap", False)):
+        run_poke_session(tmp_path / name, PokeSessionConfig(seconds=0.3, poke=False, camera_depth=depth,
+                                                            phantom=PhantomConfig(width=64, height=48)))  # fmt: skip
+    entries = {e.path.name: e for e in scan_sessions(tmp_path)}
+    assert entries["rgbd.mcap"].depth and not entries["colour.mcap"].depth
+    assert [e.path.name for e in filter_sessions(entries.values(), where=parse_where(["depth=true"]))] == ["rgbd.mcap"]
+    lines = format_table(sorted(entries.values(), key=lambda e: e.path.name), root=tmp_path).splitlines()
+    assert lines[0].split()[6] == "depth" and lines[1].split()[5] == "-" and lines[2].split()[5] == "yes"
+    assert entries["rgbd.mcap"].to_json()["depth"] is True

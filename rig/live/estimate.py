@@ -157,7 +157,8 @@ class LiveEstimate:
             self._images[len(self._stamps)] = image
         self._stamps.append((stamp, log_time))
         self._colour.append(image)
-        self._depth.append(depth)
+        if self.modes.has_depth:  # (only an RGB-D estimate takes them: otherwise they would pile up)
+            self._depth.append(depth)
         return True
 
     def _source(self, start: int, stop: int) -> Iterator[np.ndarray]:

@@ -70,6 +70,8 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path, c
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     stats = json.loads(meta["recorder_stats"]["live"])
     assert stats["estimate"] == {"estimated": len(live), "dropped": 0, "overlays": 7, "error": ""}
+    # no frame or depth is held back once the session is over (the camera sent depth in both cases)
+    assert not estimate._colour and not estimate._depth
     assert server.published[FORCE_TOPIC] == len(live)  # recorded and served live
     # the force-texture overlay: every 10th frame (0, 10, ..., 60), stamped like its frame, a JPEG of the frame size
     assert server.published[OVERLAY_TOPIC] == len(overlays) == 7

@@ -121,7 +121,7 @@ class LiveEstimate:
         and the camera's focal length in px where the camera sends them."""
         if topic != self.camera_topic or self._thread is None or self.error:
             return  # (after an error the estimate has stopped: nothing would take the frame)
-        item = (image, depth, fx_px, int(stamp_ns), int(log_time))
+        item = (image, depth if self.modes.has_depth else None, fx_px, int(stamp_ns), int(log_time))
         if self._block:
             self._frames.put(item)
             return

@@ -7,11 +7,12 @@ queue), then the ROI solve of every frame (method A is per frame). Each force is
 through the recorder as ``geometry_msgs/msg/Vector3Stamped`` (x = u right, y = v up, z = n into the
 tissue with RGB-D modes and a camera that sends depth, else 0) stamped with the frame's capture time,
 so the file and the live view hold the same numbers ``surgemod estimate`` computes from the file
-afterwards. With RGB-D modes the first w waits for the frames the reference depth averages (0.5 s). Every ``overlay_every``-th frame
-also gets its force texture drawn over it (``surgemod estimate --texture``'s picture: the per-pixel
-force magnitude as a colour map, cell arrows, the contact-force arrow at the ROI) as a JPEG
-``sensor_msgs/msg/CompressedImage`` on ``/surgemod/overlay/compressed``, recorded and live. Its colour scale is
-the largest per-frame 99th percentile seen so far, so colours compare across a session.
+afterwards (with RGB-D modes the first w waits for the frames the reference depth averages: 0.5 s).
+Every ``overlay_every``-th frame also gets its force texture drawn over it (``surgemod estimate
+--texture``'s picture: the per-pixel force magnitude as a colour map, cell arrows, the contact-force
+arrow at the ROI) as a JPEG ``sensor_msgs/msg/CompressedImage`` on ``/surgemod/overlay/compressed``,
+recorded and live. Its colour scale is the largest per-frame 99th percentile seen so far, so colours
+compare across a session.
 
 In a simulated session the frame queue waits (nothing is lost, the estimate equals the offline one
 frame by frame); on a real bench a full queue drops the frame (counted), and since the flow is

@@ -221,7 +221,7 @@ def _depth_quality(reader: SessionReader, colour: str = "/camera/color", max_sam
     period_s = float(np.median(np.diff(t_colour))) / 1e9 if len(t_colour) > 1 else 1.0 / 30
     missing = int(np.sum(reader.match_frames(t_colour, topic, max_gap_s=period_s / 2) < 0))
     every = max(1, -(-len(t_depth) // max_sampled))
-    holes = [float(np.mean(d == 0)) for i, (_, _, d) in enumerate(reader.iter_depth(topic)) if i % every == 0]
+    holes = [float(np.mean(d == 0)) for _, _, d in reader.iter_depth(topic, every=every)]
     return {"topic": topic, "frames": int(len(t_depth)), "colour_frames": int(len(t_colour)), "missing": missing,
             "missing_fraction": missing / max(1, len(t_colour)), "frames_sampled": len(holes),
             "hole_fraction_mean": float(np.mean(holes)) if holes else 1.0,

@@ -250,17 +250,19 @@ class SessionReader:
                 img = cv2.imdecode(np.frombuffer(bytes(d.data), np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
             yield message.log_time, message.sequence, img
 
-    def iter_depth(self, topic: str = "/camera/depth") -> Iterator[tuple[int, int, np.ndarray]]:
+    def iter_depth(self, topic: str = "/camera/depth", *, every: int = 1) -> Iterator[tuple[int, int, np.ndarray]]:
         """(log_time, seq, (H, W) uint16 depth in mm, 0 = no return) for each depth frame, decoded one at a time.
 
-        ``topic`` may be the raw 16UC1 ``/camera/depth`` or the PNG ``/camera/depth/compressed``.
+        ``topic`` may be the raw 16UC1 ``/camera/depth`` or the PNG ``/camera/depth/compressed``; ``every``: only
+        every n-th frame (0, n, 2n, ...), the others not decoded.
         """
         from rig.record.depth_codec import decode_depth
 
         if topic not in self._raw:
             raise UserError(f"{self.path}: no depth topic {topic} (topics: {', '.join(self.topics)})")
-        for schema, _, message, d in self._messages([topic]):
-            yield message.log_time, message.sequence, decode_depth(schema.name, d)
+        for i, (schema, _, message, d) in enumerate(self._messages([topic])):
+            if i % every == 0:
+                yield message.log_time, message.sequence, decode_depth(schema.name, d)
 
     def depth_topic(self, camera: str = "camera") -> str | None:
         """The camera's depth topic (raw or PNG) when the session has one, else None."""

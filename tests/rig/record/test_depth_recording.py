@@ -181,3 +181,4 @@ def test_doctor_names_colour_frames_without_depth_and_reports_the_no_return_shar
     assert d["hole_fraction_mean"] == pytest.approx(0.25) and d["frames_sampled"] == 7
     assert report.verdict == "fail" and "/camera/depth: 1 of 8 colour frames have no depth" in report.reasons[0]
     assert "no return in 25.0% of the pixels" in report.to_text()
+    assert [seq for _, seq, _ in SessionReader(path).iter_depth(every=3)] == [0, 3, 7]  # frame 5 has none

@@ -45,7 +45,8 @@ class FilterConfig:
     :param depth_reference_frames: how many of the clip's first frames are averaged into the reference
         depth Z_0 of w. A single frame's range noise would stay in every w as one fixed pattern, which the
         modes turn into a constant offset of n (ex-vivo, 0.5 mm noise: n at rest −0.047 against +0.051
-        at the push's peak, and CC of |(u, v, n)| 0.34); 15 frames (0.5 s at 30 fps) took it to 0.89.
+        at the push's peak, and CC of |(u, v, n)| 0.34); 15 frames (0.5 s at 30 fps) took it to 0.875
+        and CC of n from 0.76 to 0.87.
         The clip's first frames are its rest reference, as frame 0 is for the flow.
     """
 

@@ -18,6 +18,7 @@ from typing import Any
 
 from rig.errors import UserError
 from rig.live.server import LiveServer
+from rig.record.messages import is_depth_topic
 
 __all__ = ["ReplayReport", "replay_session"]
 
@@ -67,7 +68,7 @@ def _advertise(path: Path, server: LiveServer) -> None:
         return
     for channel in summary.channels.values():
         schema = summary.schemas.get(channel.schema_id)
-        if schema is None or _is_depth(channel.topic):
+        if schema is None or is_depth_topic(channel.topic):  # depth stays in the file, as live (600 kB a frame)
             continue
         if schema.name == IMAGE:
             server.advertise_image(f"{channel.topic}/compressed")
@@ -133,7 +134,7 @@ class _Sender:
         self._decoders: dict[int, Any] = {}
 
     def send(self, schema: Any, channel: Any, message: Any) -> int:
-        if schema is None or _is_depth(channel.topic):
+        if schema is None or is_depth_topic(channel.topic):
             return 0
         if schema.name != IMAGE:
             self.server.offer(channel.topic, schema.name, schema.data, message.data, message.log_time)
@@ -152,6 +153,3 @@ class _Sender:
         return 1
 
 
-def _is_depth(topic: str) -> bool:
-    """Depth frames stay in the file, as in a recording's live view (600 kB a frame at 640×480)."""
-    return topic.endswith(("/depth", "/depth/compressed"))

@@ -259,3 +259,12 @@ TOPIC_TYPES: dict[str, str] = {
     "clock": "surgebench_msgs/msg/ClockPair",
     "tf": "tf2_msgs/msg/TFMessage", "force": "geometry_msgs/msg/Vector3Stamped",  # frames; the live estimate
 }
+
+
+def is_depth_topic(topic: str) -> bool:
+    """A camera's depth frames (``<camera>/depth`` raw or ``<camera>/depth/compressed`` PNG; not ``depth/info``).
+
+    >>> is_depth_topic("/camera/depth/compressed"), is_depth_topic("/camera/depth/info")
+    (True, False)
+    """
+    return topic.endswith(("/depth", "/depth/compressed"))

@@ -21,6 +21,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from rig.errors import UserError
+from rig.record.messages import is_depth_topic
 
 __all__ = ["SessionEntry", "filter_sessions", "format_table", "parse_where", "read_entry", "scan_sessions"]
 
@@ -125,7 +126,7 @@ def read_entry(path: str | Path) -> SessionEntry:
         summary=proto.get("summary", ""), status=status, duration_s=duration,
         quality=_verdict(metadata.get("quality")) or _sidecar_verdict(p),
         parameters={k: _value(v) for k, v in metadata.get("parameters", {}).items()},
-        depth=summary is not None and any(c.topic.endswith(("/depth", "/depth/compressed")) for c in summary.channels.values()),
+        depth=summary is not None and any(is_depth_topic(c.topic) for c in summary.channels.values()),
     )  # fmt: skip
 
 

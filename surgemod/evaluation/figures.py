@@ -113,9 +113,9 @@ def write_figures(ev: Any, out: str | Path) -> dict[str, Path]:
         ok = np.isfinite(d["sensor_norm"])
         m = s.metrics["norm"]
         name = f"comparison_{Path(s.series).stem}"
+        spans = phase_spans(d["t_s"], d["phase"])
         paths[name] = plot_force_comparison(
-            d["t_s"][ok], d["pred_norm"][ok], out / f"{name}.png", sensor=d["sensor_norm"][ok],
-            phases=phase_spans(d["t_s"], d["phase"]),
+            d["t_s"][ok], d["pred_norm"][ok], out / f"{name}.png", sensor=d["sensor_norm"][ok], phases=spans,
             title=f"{s.clip_id}: CC {m['ncc']:.3f} at lag {m['lag_s']:+.2f} s", label="|F| image space",
         )  # fmt: skip
         if "pred_n" in d and "n" in s.metrics:  # an RGB-D evaluation: n against the sensor's, beside it
@@ -123,7 +123,7 @@ def write_figures(ev: Any, out: str | Path) -> dict[str, Path]:
             mn = s.metrics["n"]
             paths[f"{name}_n"] = plot_force_comparison(
                 d["t_s"][ok_n], d["pred_n"][ok_n], out / f"{name}_n.png", sensor=d["sensor_n"][ok_n],
-                phases=phase_spans(d["t_s"], d["phase"]), label="n (into the tissue)",
+                phases=spans, label="n (into the tissue)",
                 title=f"{s.clip_id}: CC of n {mn['ncc']:.3f} at lag {mn['lag_s']:+.2f} s",
             )  # fmt: skip
     paths.update(_spectrum(ev, out))

@@ -4,8 +4,13 @@ The simulated camera renders depth from the same camera as its colour frame (:me
 render_depth`, metres along the optical axis), then :class:`DepthDegrader` turns it into what an
 RGB-D camera aligned to colour delivers, seeded so runs repeat:
 
-1. the colour frame's own mount sway and lens distortion (the same remap, nearest neighbour, so depth
-   stays aligned to colour pixel for pixel);
+1. the colour frame's own mount sway and lens distortion (the same remap, so depth stays aligned to
+   colour pixel for pixel): interpolated on a surface, as a sensor samples a scene that moved by a
+   fraction of a pixel, and nearest-neighbour across a depth edge, so no pixel blends a near and a far
+   surface (:func:`_follow`). A nearest-neighbour warp everywhere made the depth of a sloping surface
+   step by whole pixels as the mount swayed, a banded error that no averaging removes: on the paper-size
+   ex-vivo shear clip 07 the ROI's mean w at rest had 0.116 px std (0.069 px interpolated, against
+   0.052 px that the range noise alone gives), as large as a 1.5 N push's w;
 2. range noise: Gaussian, σ(z) = ``noise_mm`` + ``range_noise_mm`` · (z / 1 m)², as a lidar's grows
    with range (the L515's datasheet gives ≈ 1 mm σ at 1 m, rising further out);
 3. holes (0, "no return"): at silhouette edges, where a 4-neighbour lies more than ``edge_jump_mm``
@@ -92,7 +97,7 @@ class DepthDegrader:
         r = self.realism
         z = np.asarray(depth_m, np.float32)
         if self._warp is not None:
-            z = self._warp(z, cv2.INTER_NEAREST)
+            z = _follow(self._warp, z, self.realism.edge_jump_mm or _SURFACE_MM)
         valid = (z > 0) & (z < MAX_RANGE_M)
         mm = z * np.float32(1000.0)
         if r.noise_mm or r.range_noise_mm:
@@ -105,6 +110,18 @@ class DepthDegrader:
         out = np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
         out[~valid] = 0
         return out
+
+
+#: with no edge test configured, neighbours closer than this (mm) are one surface when the depth is warped
+_SURFACE_MM = 4.0
+
+
+def _follow(warp: Callable[[np.ndarray, int], np.ndarray], z: np.ndarray, surface_mm: float) -> np.ndarray:
+    """``z`` warped as the colour frame was: bilinear where that stays within ``surface_mm`` of the nearest
+    sample (one surface), the nearest sample elsewhere (a depth edge: no mixed near/far value)."""
+    near = warp(z, cv2.INTER_NEAREST)
+    smooth = warp(z, cv2.INTER_LINEAR)
+    return np.where(np.abs(smooth - near) * np.float32(1000.0) <= np.float32(surface_mm), smooth, near)
 
 
 def _silhouette(mm: np.ndarray, jump_mm: float) -> np.ndarray:

@@ -74,6 +74,22 @@ def test_depth_moves_with_the_colour_frame_when_the_mount_sways():
     assert edge_colour == edge_depth == round(32 + shift[0])  # colour and depth moved together
 
 
+def test_a_sloping_surface_follows_a_fraction_of_a_pixel_of_sway_without_stepping():
+    """On a surface the depth moves with the colour frame continuously: a nearest-neighbour warp would step the
+    depth of a slope by whole pixels (here 0.9 mm mean error; 0.1 mm interpolated, the rest is whole-mm rounding)."""
+    realism = camera_realism("clean", sway_px=0.0, drift_px=3.0)
+    k = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    colour_deg = CameraDegrader(realism, k, (48, 64), seed=6)
+    xs = np.arange(64, dtype=np.float32)
+    z = np.tile(0.1 + 0.003 * xs, (48, 1)).astype(np.float32)  # 3 mm a pixel to the right
+    colour = colour_deg.degrade([np.zeros((48, 64, 3), np.uint8)], 1.0)
+    shift_x = colour_deg.last_shift_px[0]
+    assert 0.2 < abs(shift_x) % 1.0 < 0.8  # a fraction of a pixel that nearest-neighbour would round
+    out = DepthDegrader(depth_realism("clean"), warp=colour_deg.warp).degrade(z, colour).astype(np.float64)
+    truth_mm = (0.1 + 0.003 * (xs - shift_x)) * 1000.0  # the scene moved by +shift
+    assert np.abs(out - truth_mm)[8:40, 8:56].mean() < 0.3
+
+
 def test_realistic_depth_has_noise_and_holes_and_bad_values_are_refused():
     assert depth_realism("realistic").highlight_holes and depth_realism("realistic").noise_mm > 0
     with pytest.raises(ValueError, match="noise_mm: expected >= 0"):

@@ -264,11 +264,10 @@ def _solve_args(p: argparse.ArgumentParser, *, roi_required: bool) -> None:
     p.add_argument("--method", choices=["A", "B", "C", "disp", "vel", "acc"], default="A", help="force estimator (default A)")
     p.add_argument("--xi", type=float, default=0.1, help="modal damping ratio for B and C (default 0.1)")
     p.add_argument("--rcond", type=float, help="relative singular-value cut-off of the ROI basis (default 1e-2; 1e-6 = rank only)")
-    p.add_argument(
-        "--residual",
-        type=float,
-        help="compliance of what the modes leave out, × the ROI basis's s0² (A, disp, vel, acc; default 30; 0: the paper's inverse)",
-    )
+    p.add_argument("--residual", type=float, help="compliance of what the modes leave out, × the ROI basis's s0² (A, disp, "
+                   "vel, acc; default 30; 0: the paper's inverse)")  # fmt: skip
+    p.add_argument("--depth-roi-scale", type=float, help="RGB-D: n from the depth change of a region this "
+                   "many times the ROI's size about its centre (depth is noisier than flow; default 2; 1: the ROI)")  # fmt: skip
 
 
 def _estimate_config(a: argparse.Namespace):
@@ -276,8 +275,7 @@ def _estimate_config(a: argparse.Namespace):
     from surgemod.solve import SolveConfig
 
     kw = {} if a.rcond is None else {"rcond": a.rcond}
-    if a.residual is not None:
-        kw["residual"] = a.residual
+    kw |= {k: getattr(a, k) for k in ("residual", "depth_roi_scale") if getattr(a, k) is not None}
     return EstimateConfig(
         solve=SolveConfig(method=a.method, xi=a.xi, **kw),
         flow=_flow_config(a),

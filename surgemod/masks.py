@@ -168,6 +168,19 @@ class Roi:
             raise EmptyRegionError("roi", f"{self.describe()} does not overlap the organ mask")
         return both
 
+    def grown(self, scale: float) -> Roi:
+        """The region ``scale`` times as wide and as high about its centre (a box stays a box).
+
+        >>> Roi(box=(10, 20, 8, 6)).grown(2.0).box
+        (6, 17, 16, 12)
+        """
+        cx, cy = self.centre_xy
+        if self.box is not None:
+            w, h = self.box[2] * scale, self.box[3] * scale
+            return Roi(box=(round(cx - (w - 1) / 2), round(cy - (h - 1) / 2), max(1, round(w)), max(1, round(h))))
+        pts = (np.asarray(self.polygon, np.float64) - (cx, cy)) * scale + (cx, cy)
+        return Roi(polygon=tuple((float(x), float(y)) for x, y in pts))
+
     def describe(self) -> str:
         """Short text form for messages."""
         if self.box is not None:

@@ -23,9 +23,9 @@ from surgemod.filtering import unmask
 from surgemod.flow import ToolMask
 from surgemod.masks import Roi
 from surgemod.modes import ModeBasis
-from surgemod.pipeline import EstimateConfig, ForceResult, estimate_forces, smoothed_force
+from surgemod.pipeline import EstimateConfig, ForceResult, contact_system, estimate_forces, smoothed_force
 from surgemod.plots import overlay_frame
-from surgemod.solve import roi_system, solve_contact_force
+from surgemod.solve import solve_contact_force
 from surgemod.texture import TextureSolver
 
 __all__ = ["TextureVideo", "render_texture_video"]
@@ -75,7 +75,7 @@ def render_texture_video(
     flat = modes.flat_idx
     small_hw = ((hw[0] + store_stride - 1) // store_stride, (hw[1] + store_stride - 1) // store_stride)
     store = np.zeros((clip.n_frames, *small_hw, 2), np.float32)
-    system = roi_system(modes, roi.pixels_in(modes.mask), area_px=roi.area_px) if roi is not None else None
+    system = contact_system(modes, roi, config.solve) if roi is not None else None
     x_roi = np.zeros((clip.n_frames, len(system.rows)), np.float32) if system is not None else None
     for d in iter_displacements(clip, modes.mask, flow=config.flow, filtering=config.filtering, tool_mask=tool_mask,
                                 progress=progress, robust=config.robust, depth=modes.has_depth):  # fmt: skip

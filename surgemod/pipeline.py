@@ -28,7 +28,7 @@ from surgemod.flow import FlowConfig, ToolMask, check_raft_available
 from surgemod.masks import Roi, check_mask
 from surgemod.modes import ModeBasis, ModeConfig, StreamingModes, check_clip_length, modes_from_displacements
 from surgemod.robust import RobustConfig, force_lowpass, reference_region
-from surgemod.solve import SolveConfig, roi_system, solve_contact_force
+from surgemod.solve import RoiSystem, SolveConfig, roi_system, solve_contact_force
 
 __all__ = [
     "ModesPipelineConfig",
@@ -291,7 +291,7 @@ def estimate_forces(
     if clip.n_frames < 2:
         raise ClipTooShortError(clip.n_frames, 2, "a rest reference frame and at least one more")
     _check_flow(config.flow)
-    system = roi_system(modes, roi_px, area_px=roi.area_px)
+    system = contact_system(modes, roi, config.solve)
     be = get_backend(config.backend)
     need_q = config.solve.method == "C"
     x_roi = np.empty((clip.n_frames, len(system.rows)), np.float32)
@@ -349,6 +349,17 @@ def estimate_forces(
         roi_reliable_fraction=roi_rel,
         lowpass_hz=None if force_lowpass(config.robust, clip.fps) is None else config.robust.lowpass_hz,
     )
+
+
+def contact_system(modes: ModeBasis, roi: Roi, solve: SolveConfig) -> RoiSystem:
+    """The solve's rows for ``roi``: u and v from its pixels; with an RGB-D basis, w from the region
+    ``solve.depth_roi_scale`` times its size (:class:`surgemod.solve.SolveConfig`)."""
+    px = roi.pixels_in(modes.mask)
+    if not modes.has_depth or solve.depth_roi_scale == 1.0:
+        return roi_system(modes, px, area_px=roi.area_px)
+    wide = roi.grown(solve.depth_roi_scale)
+    return roi_system(modes, px, area_px=roi.area_px, depth_pixels=wide.mask(modes.mask.shape) & modes.mask,
+                      depth_area_px=wide.area_px)  # fmt: skip
 
 
 def smoothed_force(u: np.ndarray, v: np.ndarray, robust: RobustConfig, fps: float, *,

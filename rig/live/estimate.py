@@ -66,20 +66,17 @@ class LiveEstimate:
         from surgemod.errors import EstimatorError
         from surgemod.masks import Roi
         from surgemod.modes import ModeBasis
-        from surgemod.pipeline import EstimateConfig
-        from surgemod.solve import roi_system
+        from surgemod.pipeline import EstimateConfig, contact_system
 
         try:
             self.modes = ModeBasis.load(modes_path)
             self.roi = Roi.parse(roi)
-            self.system = roi_system(
-                self.modes, self.roi.pixels_in(self.modes.mask), area_px=self.roi.area_px
-            )
+            self.config = EstimateConfig()  # the defaults of `surgemod estimate`: robust, instruments found
+            self.system = contact_system(self.modes, self.roi, self.config.solve)
         except (EstimatorError, ValueError) as exc:
             raise UserError(f"live estimate: {exc}") from None
         from surgemod.robust import InstrumentMask, reference_region
 
-        self.config = EstimateConfig()  # the defaults of `surgemod estimate`: robust, instruments found
         self.tool_mask = InstrumentMask()
         self.reference = reference_region(self.modes.mask, self.roi.pixels_in(self.modes.mask),
                                           min_px=self.config.robust.min_reference_px)  # fmt: skip

@@ -15,7 +15,7 @@ from surgemod.evaluation.groundtruth import (
 from surgemod.flow import FlowConfig
 from surgemod.modes import ModeBasis
 from surgemod.robust import RobustConfig
-from surgemod.solve import DEFAULT_RESIDUAL, SolveConfig
+from surgemod.solve import DEFAULT_DEPTH_ROI_SCALE, DEFAULT_RESIDUAL, SolveConfig
 
 __all__ = ["EnvContext", "EvaluateConfig"]
 
@@ -42,6 +42,8 @@ class EvaluateConfig:
     :param depth: RGB-D (:mod:`surgemod.depth`): modes over (u, v, w) from sessions with depth, and the tables
         gain the rows n (the force along the camera ray into the tissue) and norm3; False (default): RGB only,
         the paper's estimator (a dataset without depth refuses ``depth``).
+    :param depth_roi_scale: with ``depth``, n from the w of a region this many times the ROI's size
+        (:class:`surgemod.solve.SolveConfig`; default 2).
     """
 
     k: int = 20
@@ -59,10 +61,11 @@ class EvaluateConfig:
     plots: bool = True
     only: str | None = None
     depth: bool = False
+    depth_roi_scale: float = DEFAULT_DEPTH_ROI_SCALE
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "flow", replace(self.flow, paint_tool=self.paint_tool))  # the estimator paints
-        SolveConfig(method=self.method, residual=self.residual)  # type: ignore[arg-type]  # validates both
+        self.solve_config()  # validates the method, ρ and the depth ROI's scale
         if not 0 < self.max_lag_s <= 10:
             raise ConfigError("evaluate.max_lag_s", self.max_lag_s, "a window in (0, 10] s")
         if not 1 <= self.roi_size_mm <= 40:
@@ -75,6 +78,10 @@ class EvaluateConfig:
             raise ConfigError("evaluate.signal_fraction", self.signal_fraction, "a fraction in [0, 1)")
         if self.pump_compensation not in ("pressure", "template", "none"):
             raise ConfigError("evaluate.pump_compensation", self.pump_compensation, "one of pressure, template, none")
+
+    def solve_config(self) -> SolveConfig:
+        """The force solve this evaluation runs."""
+        return SolveConfig(method=self.method, residual=self.residual, depth_roi_scale=self.depth_roi_scale)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -60,7 +60,7 @@ from surgemod.masks import load_mask
 from surgemod.modes import ModeBasis, ModeConfig
 from surgemod.pipeline import ModesPipelineConfig, compute_modes
 from surgemod.robust import add_robust_arguments, robust_from_args
-from surgemod.solve import DEFAULT_RESIDUAL
+from surgemod.solve import DEFAULT_DEPTH_ROI_SCALE, DEFAULT_RESIDUAL
 
 __all__ = ["EvaluateConfig", "ClipScore", "ControlScore", "Evaluation", "evaluate_dataset", "load_manifest"]
 
@@ -311,6 +311,9 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth", action="store_true",
                    help="RGB-D: modes over (u, v, w) from the sessions' /camera/depth; the tables gain n (into the "
                    "tissue, along the camera ray) and norm3 (default: RGB only, as the paper)")  # fmt: skip
+    p.add_argument("--depth-roi-scale", type=float, default=DEFAULT_DEPTH_ROI_SCALE,
+                   help=f"with --depth: n from the depth change of a region this many times the ROI's size (default "
+                   f"{DEFAULT_DEPTH_ROI_SCALE:g}; 1: the ROI itself)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no per-session lines")
     add_robust_arguments(p)
     add_execution_arguments(p)
@@ -330,7 +333,8 @@ def _run(a: argparse.Namespace) -> int:
     cfg = EvaluateConfig(k=a.k, method=a.method, max_lag_s=a.max_lag_s, roi_size_mm=a.roi_size_mm,
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
                          paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only, residual=a.residual,
-                         signal_fraction=a.signal_fraction, robust=robust_from_args(a), depth=a.depth)  # fmt: skip
+                         signal_fraction=a.signal_fraction, robust=robust_from_args(a), depth=a.depth,
+                         depth_roi_scale=a.depth_roi_scale)  # fmt: skip
     report = Storage.at(a.out if a.out is not None else f"{data.url.rstrip('/')}/report")
     try:
         evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),

@@ -349,7 +349,8 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         "config": {"k": cfg.k, "method": cfg.method, "max_lag_s": cfg.max_lag_s, "roi_size_mm": cfg.roi_size_mm,
                    "roi_offset_mm": cfg.roi_offset_mm, "settle_s": cfg.settle_s, "pump_compensation": cfg.pump_compensation,
                    "paint_tool": cfg.paint_tool, "flow": cfg.flow.method, "dis_preset": cfg.flow.dis_preset,
-                   "residual": cfg.residual, "signal_fraction": frac},
+                   "residual": cfg.residual, "signal_fraction": frac, "depth": cfg.depth,
+                   "depth_roi_scale": cfg.depth_roi_scale if cfg.depth else None},
         "std": "population (ddof = 0) across clips",
         "overall": overall,
         "environments": envs,
@@ -379,7 +380,8 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         md += ["", "RGB-D: n (the force along the camera ray, into the tissue) has its own arbitrary unit; norm3 is "
                "|(u, v, g·n)| with g fitted once per environment on one clip (surgemod.evaluation.normal_gain): "
                + "; ".join(f"{ENV_LABELS.get(e, e)} g = {v['gain']:.4g} ({v['clip']})" for e, v in doc["normal_gain"].items())
-               + ". The clip metrics keep the unit-weight figure as norm3_raw."]  # fmt: skip
+               + f". n is solved from the depth change of a region {cfg.depth_roi_scale:g}× the ROI's size about its "
+               "centre (surgemod.solve). The clip metrics keep the unit-weight figure as norm3_raw."]  # fmt: skip
     for e, t in envs.items():
         md += ["", render_markdown(t, f"{ENV_LABELS.get(e, e)}: Static / Pumping × Normal / Shear")]
     md += ["", "### CC beside the paper", "", paper_comparison(overall), "",

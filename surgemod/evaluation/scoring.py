@@ -63,7 +63,6 @@ from surgemod.evaluation.segments import (
 )
 from surgemod.masks import Roi
 from surgemod.pipeline import EstimateConfig, estimate_forces, smoothed_force
-from surgemod.solve import SolveConfig
 
 __all__ = ["EvaluateConfig", "ClipScore", "ContactGroup", "ControlScore", "EnvContext", "groups", "pump_template",
            "score_session", "score_control", "signal_ratios", "texture_frames"]  # fmt: skip
@@ -137,8 +136,7 @@ def _estimate(clip: Clip, env: EnvContext, streams: SessionStreams, box: tuple[i
     low-passed (:func:`_smooth`), and the ROI's mean flow (T, 2) px."""
     assert env.modes is not None
     flow_clip, tool = prepare(clip, env, streams, cfg)
-    solve = SolveConfig(method=cfg.method, residual=cfg.residual)  # type: ignore[arg-type]
-    est = EstimateConfig(solve=solve, flow=cfg.flow, robust=replace(cfg.robust, lowpass_hz=None))
+    est = EstimateConfig(solve=cfg.solve_config(), flow=cfg.flow, robust=replace(cfg.robust, lowpass_hz=None))
     res = estimate_forces(flow_clip, env.modes, Roi(box=box), config=est, tool_mask=tool)
     assert res.roi_mean is not None
     return np.stack([res.u, res.v] + ([] if res.n is None else [res.n]), axis=1), res.roi_mean
@@ -320,7 +318,7 @@ def texture_frames(seg: Clip, env: EnvContext, streams: SessionStreams,
     sub = seg.slice(0, max(picks) + 1)
     flow_clip, tool = prepare(sub, env, streams, cfg)
     method = cfg.method if cfg.method in ("A", "disp", "vel", "acc") else "A"
-    solver = TextureSolver(modes, fps=sub.fps, config=SolveConfig(method=method, residual=cfg.residual))  # type: ignore[arg-type]
+    solver = TextureSolver(modes, fps=sub.fps, config=replace(cfg.solve_config(), method=method))  # type: ignore[arg-type]
     texs = []
     # the whole organ is the camera-motion reference here: the contact moves a minority of its pixels
     for d in iter_displacements(flow_clip, modes.mask, flow=cfg.flow, tool_mask=tool, robust=cfg.robust,

@@ -24,7 +24,8 @@ from surgemod.depth import depth_displacement
 from surgemod.errors import ConfigError, InputFileError
 from surgemod.evaluation.metrics import compare
 from surgemod.masks import Roi
-from surgemod.pipeline import ModesPipelineConfig, compute_modes, estimate_forces
+from surgemod.pipeline import ModesPipelineConfig, compute_modes, contact_system, estimate_forces
+from surgemod.solve import SolveConfig, solve_contact_force
 from surgemod.synthetic import LatticeConfig
 from surgemod.synthetic_perspective import SurfaceConfig, make_surface_synthetic
 
@@ -69,6 +70,26 @@ def test_normal_only_push_rgb_only_sees_nothing_rgbd_recovers_n(pushed):
     assert only_rgb.norm[pushing].mean() < 1.5 * only_rgb.norm[resting].mean()  # no response to the push
     assert with_depth.n[pushing].mean() > 10 * np.abs(with_depth.n[resting]).mean()
     np.testing.assert_allclose(with_depth.norm3, np.sqrt(with_depth.u**2 + with_depth.v**2 + with_depth.n**2))
+
+
+def test_n_comes_from_the_wider_depth_region_and_u_v_from_the_roi_itself(pushed):
+    """n is solved from the w of a region ``depth_roi_scale`` × the ROI (depth is the noisier signal), u and v
+    from the ROI's pixels; with a residual compliance that dominates, method A is each region's mean (× 1/(ρs₀²))."""
+    s, rgbd, rgb = pushed
+    roi = Roi(box=s.roi_box(4))
+    own = contact_system(rgbd, roi, SolveConfig(depth_roi_scale=1.0))
+    wide = contact_system(rgbd, roi, SolveConfig())  # default: twice the width and height
+    p = own.n_pixels
+    assert wide.n_pixels == p and own.n_depth_rows == p and wide.n_depth_rows == 4 * p  # the box lies in the organ
+    np.testing.assert_array_equal(wide.rows[: 2 * p], own.rows[: 2 * p])
+    assert wide.depth_area_px == 4 * roi.area_px and contact_system(rgb, roi, SolveConfig()).n_depth_rows == 0
+    x = np.random.default_rng(0).standard_normal((5, len(wide.rows))).astype(np.float32)
+    cf = solve_contact_force(x, wide, fps=30.0, config=SolveConfig(residual=1e6))
+    scale = cf.u / (x[:, :p].sum(1) / roi.area_px)
+    np.testing.assert_allclose(scale, scale[0], rtol=1e-3)
+    np.testing.assert_allclose(cf.n / (x[:, 2 * p :].sum(1) / wide.depth_area_px), scale[0], rtol=1e-3)
+    with pytest.raises(ConfigError, match="depth_roi_scale"):
+        SolveConfig(depth_roi_scale=0.5)
 
 
 def test_rgbd_forces_csv_has_n_and_norm3_and_rgb_only_has_neither(pushed, tmp_path):

@@ -150,9 +150,9 @@ def compliance_inverse(b: np.ndarray, y: np.ndarray, *, rcond: float, residual: 
 class RoiSystem:
     """The ROI rows of the basis, factored once per ROI.
 
-    :param rows: ndarray, shape (CP,), int: rows of x (and Φ) that belong to the ROI (u rows, then v, then
-        for an RGB-D basis w; C = ``channels``).
-    :param b: ndarray, shape (CP, K), float64: B = SΦ.
+    :param rows: ndarray, shape (R,), int: rows of x (and Φ) that enter the solve: the P ROI pixels' u rows,
+        then their v rows, then for an RGB-D basis ``n_depth_rows`` w rows (R = 2P or 2P + that).
+    :param b: ndarray, shape (R, K), float64: B = SΦ.
     :param roi_flat_idx: ndarray, shape (P,), int: row-major pixel index of each ROI pixel.
     :param area_px: w·h of the ROI's bounding box (paper eq. 9 normaliser).
     :param n_depth_rows: how many w rows follow the u and v rows (RGB-D; 0 otherwise): they may come from
@@ -278,7 +278,7 @@ def solve_contact_force(
 ) -> ContactForce:
     """Contact force of every frame.
 
-    :param x_roi: ndarray, shape (T, 2P), px: displacement of the ROI pixels (u rows then v rows),
+    :param x_roi: ndarray, shape (T, R), px: displacement at ``system.rows`` (u rows, v rows, then any w rows),
         relative to the rest (reference) frame.
     :param q_full: ndarray, shape (T, K): Φᵀx_t over the whole mask; required for method C.
     """

@@ -33,10 +33,13 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["DEPTH_PRESETS", "DEPTH_SCALE_M", "DepthDegrader", "DepthRealism", "depth_realism"]
+__all__ = ["DEPTH_MODEL", "DEPTH_PRESETS", "DEPTH_SCALE_M", "DepthDegrader", "DepthRealism", "depth_realism"]
 
 #: the value of one unit of the recorded depth: millimetres
 DEPTH_SCALE_M = 0.001
+#: the version of what :class:`DepthDegrader` does, for the datasets' request hashes (a changed model
+#: records a session again on ``--resume``): 2 follows the sway bilinearly on a surface, 1 stepped by whole pixels
+DEPTH_MODEL = 2
 #: beyond this range there is no return (the phantom's black floor and sky read as no depth)
 MAX_RANGE_M = 3.0
 

@@ -43,6 +43,7 @@ from rig.dataset.sweep import apply_sweeps
 from rig.errors import UserError
 from rig.execution import ExecutionConfig, Task, TaskOutcome, open_engine
 from rig.execution.storage import Storage
+from sim.depth import DEPTH_MODEL
 
 __all__ = ["SIM_EPOCH_UTC_NS", "DatasetResult", "generate_dataset"]
 
@@ -76,12 +77,12 @@ def _request(spec: SessionSpec, env: Environment, phantom: dict[str, Any], reali
              depth: bool = True) -> dict[str, Any]:  # fmt: skip
     """What a session file is a function of (its hash decides whether ``resume`` may keep the file).
 
-    Without depth the request says so; with it (the default) it is as before depth was a choice, so the
-    files of a dataset recorded then are kept by ``resume``.
+    Without depth the request says so; with it (the default) it names the simulator's depth model
+    (:data:`sim.depth.DEPTH_MODEL`), so ``resume`` records again a session whose depth an older model made.
     """
     return {"spec": {**asdict(spec), "overrides": list(spec.overrides)}, "phantom": phantom,
             "depth_scale": env.depth_scale, "epoch_utc_ns": SIM_EPOCH_UTC_NS, "format": DATASET_VERSION,
-            "camera_realism": realism} | ({} if depth else {"camera_depth": False})  # fmt: skip
+            "camera_realism": realism} | ({"depth_model": DEPTH_MODEL} if depth else {"camera_depth": False})  # fmt: skip
 
 
 def generate_dataset(

@@ -188,3 +188,18 @@ def test_cli_dry_run_lists_sessions_and_refuses_without_sim(tmp_path, capsys) ->
     assert {line.split("_")[0] for line in out} == {"phantom", "inclusion"}  # no ex-vivo session
     with pytest.raises(SystemExit):
         _parse(["dataset", "--sim", "--out", str(tmp_path), "--environments", "phantom,mars"])
+
+
+def test_a_depth_session_is_asked_for_again_when_the_simulated_depth_model_changes(monkeypatch) -> None:
+    """``--resume`` keeps a file only when its request hash matches: a session with depth names the simulator's
+    depth model (an older one stepped the depth by whole pixels as the mount swayed), a colour-only one does not."""
+    from rig.dataset import generate
+    from rig.dataset.digest import spec_sha256
+
+    spec = dataset_plan(DatasetConfig(size="small"))[0]
+    env = ENVIRONMENTS[spec.environment]
+    now = spec_sha256(generate._request(spec, env, env.phantom, "realistic"))
+    colour_only = spec_sha256(generate._request(spec, env, env.phantom, "realistic", depth=False))
+    monkeypatch.setattr(generate, "DEPTH_MODEL", generate.DEPTH_MODEL - 1)
+    assert spec_sha256(generate._request(spec, env, env.phantom, "realistic")) != now
+    assert spec_sha256(generate._request(spec, env, env.phantom, "realistic", depth=False)) == colour_only

@@ -355,7 +355,7 @@ def contact_system(modes: ModeBasis, roi: Roi, solve: SolveConfig) -> RoiSystem:
     """The solve's rows for ``roi``: u and v from its pixels; with an RGB-D basis, w from the region
     ``solve.depth_roi_scale`` times its size (:class:`surgemod.solve.SolveConfig`)."""
     px = roi.pixels_in(modes.mask)
-    if not modes.has_depth or solve.depth_roi_scale == 1.0:
+    if not modes.has_depth:
         return roi_system(modes, px, area_px=roi.area_px)
     wide = roi.grown(solve.depth_roi_scale)
     return roi_system(modes, px, area_px=roi.area_px, depth_pixels=wide.mask(modes.mask.shape) & modes.mask,

@@ -182,23 +182,25 @@ def roi_system(modes: ModeBasis, roi_pixels: np.ndarray, *, area_px: float | Non
         the ROI's own); ``depth_area_px`` their normaliser (default: their count), as ``area_px`` is u's and v's.
     """
     pos, roi_flat = _mask_rows(modes, roi_pixels)
+    area = float(area_px if area_px is not None else len(roi_flat))
     blocks = [pos + c * modes.n_pixels for c in range(min(modes.channels, 2))]
-    n_w, w_area = 0, 0.0
+    w_pos, w_area = pos[:0], 0.0
     if modes.channels == 3:
-        w_pos = pos if depth_pixels is None else _mask_rows(modes, depth_pixels)[0]
+        if depth_pixels is None:
+            w_pos, w_area = pos, area
+        else:
+            w_pos = _mask_rows(modes, depth_pixels)[0]
+            w_area = float(depth_area_px if depth_area_px is not None else len(w_pos))
         blocks.append(w_pos + 2 * modes.n_pixels)
-        n_w = len(w_pos)
-        w_area = float(depth_area_px if depth_area_px is not None else
-                       (area_px if depth_pixels is None and area_px is not None else n_w))  # fmt: skip
     rows = np.concatenate(blocks)
     return RoiSystem(
         channels=modes.channels,
         rows=rows,
         b=modes.phi[rows].astype(np.float64),
         roi_flat_idx=roi_flat,
-        area_px=float(area_px if area_px is not None else len(roi_flat)),
+        area_px=area,
         omega=modes.omega,
-        n_depth_rows=n_w,
+        n_depth_rows=len(w_pos),
         depth_area_px=w_area,
     )
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from rig.execution.errors import ExecutionError
 from surgemod.errors import ConfigError, EstimatorError
 from surgemod.robust import add_robust_arguments, robust_from_args
+from surgemod.window import DEFAULT_MARGIN_PX, margin_arg
 
 __all__ = ["Subcommand", "register", "SUBCOMMANDS", "EXTRA_SUBCOMMAND_MODULES", "build_parser", "main"]
 
@@ -119,13 +120,14 @@ def _add_input_arguments(p: argparse.ArgumentParser, *, default_segment: str) ->
     g.add_argument(
         "--no-fb-check", action="store_true", help="skip the forward-backward reliability test (2x faster)"
     )
-    g.add_argument(
-        "--raft-weights", type=Path, help="local torchvision raft_large weights (.pth); never downloaded"
-    )
+    g.add_argument("--fb-coarser", type=int, choices=[0, 1, 2], default=1, metavar="N",
+                   help="backward flow of the reliability test N pyramid levels coarser (default 1: half resolution)")
+    g.add_argument("--flow-window", type=margin_arg, default=DEFAULT_MARGIN_PX, metavar="PX|whole",
+                   help=f"flow only on the organ mask's bounding box grown by PX (default {DEFAULT_MARGIN_PX}); "
+                        "whole: the whole frame")  # fmt: skip
+    g.add_argument("--raft-weights", type=Path, help="local torchvision raft_large weights (.pth); never downloaded")
     g.add_argument("--device", default="cpu", help="torch device for RAFT (cpu, cuda)")
-    g.add_argument(
-        "--sigma-px", type=float, default=3.0, help="normalised-convolution sigma in px (default 3)"
-    )
+    g.add_argument("--sigma-px", type=float, default=3.0, help="normalised-convolution sigma in px (default 3)")
     g.add_argument("--tool-mask-video", type=Path, help="mask video of the tool (bright = tool), same frames")
     g.add_argument("--tool-colour", help="tool colour range R,G,B:R,G,B (inclusive), e.g. 0,90,0:90,255,90")
     add_robust_arguments(p, tool=True)
@@ -140,6 +142,8 @@ def _flow_config(a: argparse.Namespace):
         method=a.flow,
         dis_preset=a.dis_preset,
         fb_check=not a.no_fb_check,
+        fb_coarser=a.fb_coarser,
+        window_margin_px=a.flow_window,
         raft_weights=a.raft_weights,
         device=a.device,
     )

@@ -26,10 +26,10 @@ towards the camera is not a local deformation), as the median flow is for u and 
 
 from __future__ import annotations
 
-import functools
-
 import cv2
 import numpy as np
+
+from surgemod.window import pixel_grid
 
 __all__ = ["depth_displacement", "mean_depth"]
 
@@ -43,7 +43,7 @@ def depth_displacement(depth_t: np.ndarray, depth_0: np.ndarray, flow_px: np.nda
     :param fx_px: the camera's focal length in px (depth aligned to colour: the colour camera's).
     :param camera_shift_px: the (dx right, dy down) the stabiliser moved frame t back by before the flow.
     """
-    xs, ys = _pixel_grid(*depth_0.shape)
+    xs, ys = pixel_grid(*depth_0.shape)
     map_x = xs + flow_px[..., 0] + np.float32(camera_shift_px[0])
     map_y = ys + flow_px[..., 1] + np.float32(camera_shift_px[1])
     have = (depth_t > 0).astype(np.float32)
@@ -53,14 +53,6 @@ def depth_displacement(depth_t: np.ndarray, depth_0: np.ndarray, flow_px: np.nda
     z0 = np.where(depth_0 > 0, depth_0, 1.0).astype(np.float32)
     out = np.where(valid, np.float32(fx_px) * (z_t - z0) / z0, np.float32(0.0)).astype(np.float32)
     return out, valid
-
-
-@functools.lru_cache(maxsize=4)
-def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y) float32 pixel coordinates of an (h, w) frame, made once per size (read-only)."""
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    xs.flags.writeable = ys.flags.writeable = False
-    return xs, ys
 
 
 def mean_depth(frames: list[np.ndarray]) -> np.ndarray:

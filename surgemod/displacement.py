@@ -15,13 +15,15 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from surgemod.ahead import read_ahead
 from surgemod.clip import Clip
 from surgemod.depth import depth_displacement, mean_depth
-from surgemod.errors import InputFileError
+from surgemod.errors import InputFileError, MaskSizeError
 from surgemod.filtering import FilterConfig, contrast_weight, masked_vector, normalized_convolution
 from surgemod.flow import FlowConfig, ToolMask, iter_flow
 from surgemod.masks import check_mask
 from surgemod.robust import RobustConfig, Stabiliser, global_shift, specular_mask
+from surgemod.window import Window
 
 __all__ = ["DisplacementFrame", "iter_displacements"]
 
@@ -64,20 +66,26 @@ def iter_displacements(
     With ``robust`` (default :class:`RobustConfig`: on) specular highlights are unreliable and the
     median translation of the ``reference`` region ((H, W) bool, default the organ mask) is removed.
     With ``depth`` (the clip must carry depth and the camera's ``fx_px``) x_t has the third component w.
+    The flow runs on the window around the mask that ``flow.window_margin_px`` sets
+    (:mod:`surgemod.window`), and each frame is read and prepared on a second thread while the flow of the
+    one before is computed (:func:`surgemod.ahead.read_ahead`).
     """
     assert clip.frame_hw is not None
     mask = check_mask(mask, clip.frame_hw, what="organ mask")
+    flow = flow or FlowConfig()
     filtering = filtering or FilterConfig()
     depths = _depth_frames(clip, filtering.depth_reference_frames) if depth else None
     robust = robust or RobustConfig()
     region = mask if reference is None else check_mask(reference, clip.frame_hw, what="reference region")
-    flat = np.flatnonzero(mask.ravel())
+    window = Window.around(mask, margin_px=flow.window_margin_px)
+    prepared = _Prepared(clip, window, region=region, tool_mask=tool_mask, robust=robust, depths=depths)
+    region = window.crop(region)
+    flat = np.flatnonzero(window.crop(mask).ravel())
     weight: np.ndarray | None = None
     ref_spec: np.ndarray | None = None
-    moved: list[tuple[float, float]] = []  # per frame: the camera shift the stabiliser undid
-    if robust.global_motion:
-        clip = _stabilised(clip, Stabiliser(region, min_px=robust.min_reference_px), tool_mask, robust, moved)
-    for ff in iter_flow(clip, config=flow, tool_mask=tool_mask, progress=progress):
+    tools = None if tool_mask is None else prepared.tool_mask
+    for ff in iter_flow(prepared.clip, config=flow, tool_mask=tools, progress=progress):
+        raw, moved, z_t = prepared.pop(ff.index)
         if weight is None:  # the flow lives on the reference grid: weight by the reference contrast
             gray = cv2.cvtColor(ff.frame, cv2.COLOR_RGB2GRAY)
             weight = contrast_weight(gray, sigma_px=filtering.sigma_px, weighting=filtering.weighting)
@@ -90,23 +98,76 @@ def iter_displacements(
             s = global_shift(ff.flow, region & reliable, min_px=robust.min_reference_px)
             if s is not None:
                 flow_px = ff.flow - s
-            shift = (moved[ff.index][0] + (0.0 if s is None else float(s[0])),
-                     moved[ff.index][1] + (0.0 if s is None else float(s[1])))  # fmt: skip
+            shift = (moved[0] + (0.0 if s is None else float(s[0])), moved[1] + (0.0 if s is None else float(s[1])))
         certainty = weight * reliable
         uv = np.stack([flow_px[..., 0], -flow_px[..., 1]])  # u right, v up
         uv = normalized_convolution(uv, certainty, sigma_px=filtering.sigma_px, eps_rel=filtering.eps_rel)
         x = masked_vector(uv, flat)
-        if depths is not None:
-            x = np.concatenate([x, _w_component(next(depths), ff, moved, region & reliable, certainty, flat,
-                                                filtering, robust)])  # fmt: skip
+        if z_t is not None:
+            assert depths is not None and prepared.z_0 is not None
+            x = np.concatenate([x, _w_component((z_t, prepared.z_0, depths.fx_px), ff, moved, region & reliable,
+                                                certainty, flat, filtering, robust)])  # fmt: skip
         yield DisplacementFrame(
             index=ff.index,
             x=x,
             reliable_fraction=float(reliable.ravel()[flat].mean()),
-            frame=ff.frame,
+            frame=raw,
             shift_px=shift,
             reliable_px=reliable.ravel()[flat],
         )
+
+
+class _Prepared:
+    """The clip's frames read, checked and prepared on a second thread, ahead of the flow: each frame's window
+    (moved back onto frame 0 by the stabiliser when ``robust.global_motion``), and beside it, by frame
+    index, the frame as recorded, the shift undone, the tool's pixels (found once, on the recorded frame)
+    and the window of the frame's depth."""
+
+    def __init__(self, clip: Clip, window: Window, *, region: np.ndarray, tool_mask: ToolMask | None,
+                 robust: RobustConfig, depths: _DepthFrames | None):  # fmt: skip
+        self.source, self.window, self.robust, self.depths = clip, window, robust, depths
+        self.tool = tool_mask
+        self.stabiliser = Stabiliser(region, min_px=robust.min_reference_px, window=window) \
+            if robust.global_motion else None  # fmt: skip
+        self.z_0 = None if depths is None or depths.reference is None else window.crop(depths.reference)
+        self._side: dict[int, tuple[np.ndarray, tuple[float, float], np.ndarray | None]] = {}
+        self._tools: dict[int, np.ndarray] = {}
+        self.clip = replace(clip, frames=self._frames, frame_hw=window.hw, source_start=0, depth=None)
+
+    def tool_mask(self, index: int, frame: np.ndarray) -> np.ndarray | None:
+        """The window of frame ``index``'s tool mask (a :class:`ToolMask` for the flow), found by the reader."""
+        return self._tools.pop(index, None)
+
+    def pop(self, index: int) -> tuple[np.ndarray, tuple[float, float], np.ndarray | None]:
+        """(frame ``index`` as recorded, the (dx, dy) px the stabiliser undid, the window of its depth or None)."""
+        return self._side.pop(index)
+
+    def _frames(self, _start: int, _stop: int) -> Iterator[np.ndarray]:
+        return read_ahead(self._prepare(), depth=2, name="surgemod:prepare")
+
+    def _prepare(self) -> Iterator[np.ndarray]:
+        win, hw, robust = self.window, self.source.frame_hw, self.robust
+        for i, frame in enumerate(self.source.iter_frames()):
+            if frame.shape[:2] != hw:
+                raise InputFileError(self.source.source, f"frame {i} is {frame.shape[1]}x{frame.shape[0]}, "
+                                                         f"expected {hw[1]}x{hw[0]}")  # fmt: skip
+            tool = None
+            if self.tool is not None:
+                tool = np.asarray(self.tool(i, frame), bool)
+                if tool.shape != hw:
+                    raise MaskSizeError(f"tool mask of frame {i}", tool.shape, hw)  # type: ignore[arg-type]
+                tool = win.crop(tool)
+                self._tools[i] = tool
+            z_t = None if self.depths is None else win.crop(next(self.depths)[0])
+            view, shift = win.crop(frame), (0.0, 0.0)
+            if self.stabiliser is not None:
+                exclude = tool
+                if robust.specular:
+                    spec = specular_mask(view, robust)
+                    exclude = spec if exclude is None else exclude | spec
+                view, shift = self.stabiliser(frame, exclude)
+            self._side[i] = (frame, shift, z_t)
+            yield view
 
 
 class _DepthFrames:
@@ -141,13 +202,12 @@ def _depth_frames(clip: Clip, reference_frames: int) -> _DepthFrames:
     return _DepthFrames(clip, reference_frames)
 
 
-def _w_component(depth: tuple[np.ndarray, np.ndarray, float], ff, moved: list[tuple[float, float]],
+def _w_component(depth: tuple[np.ndarray, np.ndarray, float], ff, moved: tuple[float, float],
                  usable: np.ndarray, certainty: np.ndarray, flat: np.ndarray, filtering: FilterConfig,
                  robust: RobustConfig) -> np.ndarray:  # fmt: skip
     """w of the mask pixels (N,) for one flow frame: depth change at the tracked point, rigid part removed."""
     z_t, z_0, fx = depth
-    shift = moved[ff.index] if robust.global_motion and ff.index < len(moved) else (0.0, 0.0)
-    w, valid = depth_displacement(z_t, z_0, ff.flow, fx_px=fx, camera_shift_px=shift)
+    w, valid = depth_displacement(z_t, z_0, ff.flow, fx_px=fx, camera_shift_px=moved)
     if robust.global_motion and ff.index > 0:  # the tissue moving as one body along the ray: not a deformation
         idx = np.flatnonzero((usable & valid).ravel())
         if idx.size >= robust.min_reference_px:
@@ -155,21 +215,3 @@ def _w_component(depth: tuple[np.ndarray, np.ndarray, float], ff, moved: list[tu
     filled = normalized_convolution(w[None], certainty * valid, sigma_px=filtering.depth_sigma_px,
                                     eps_rel=filtering.eps_rel)  # fmt: skip
     return filled[0].ravel()[flat].astype(np.float32, copy=False)
-
-
-def _stabilised(clip: Clip, stabiliser: Stabiliser, tool_mask: ToolMask | None, robust: RobustConfig,
-                moved: list[tuple[float, float]]) -> Clip:  # fmt: skip
-    """``clip`` with every frame moved back onto the first by ``stabiliser`` (shifts appended to ``moved``)."""
-    source = clip
-
-    def frames(_start: int, _stop: int):
-        for i, frame in enumerate(source.iter_frames()):
-            exclude = None if tool_mask is None else np.asarray(tool_mask(i, frame), bool)
-            if robust.specular:
-                spec = specular_mask(frame, robust)
-                exclude = spec if exclude is None else exclude | spec
-            back, shift = stabiliser(frame, exclude)
-            moved.append(shift)
-            yield back
-
-    return replace(clip, frames=frames, source_start=0)

@@ -12,6 +12,7 @@ torchvision from a local weights file only (never downloaded).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Protocol
@@ -20,8 +21,10 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from surgemod.ahead import read_ahead
 from surgemod.clip import Clip
 from surgemod.errors import ConfigError, InputFileError, MaskSizeError, MissingDependencyError
+from surgemod.window import DEFAULT_MARGIN_PX, pixel_grid
 
 __all__ = [
     "FlowConfig",
@@ -54,6 +57,10 @@ class FlowConfig:
     :param fb_check: compute the backward flow too and mark pixels failing the forward–backward test.
     :param fb_alpha: relative tolerance of the test |f + b|² < α(|f|² + |b|²) + β.
     :param fb_beta_px2: absolute tolerance β of the test, in px².
+    :param fb_coarser: compute the backward flow of the test this many DIS pyramid levels coarser than the
+        forward flow (1: half the resolution, a third of the work); the test's tolerance (β = 0.5 px²,
+        0.7 px) is far above what the coarser level loses on tissue, so it flags the same occlusions. 0:
+        the same resolution. The forward flow, the displacement, is never coarsened.
     :param photo_threshold_gray: also mark pixels whose brightness residual |I_ref(p) − I_t(p + f(p))|
         (Gaussian-smoothed, σ 1.5 px) exceeds this many gray levels: catches occluders that DIS
         fills with a smooth, forward–backward-consistent flow. None turns the test off.
@@ -61,6 +68,8 @@ class FlowConfig:
     :param paint_tool: replace the (grown) tool pixels of each frame, and those of the reference frame,
         by the reference frame's before the flow, so the moving silhouette cannot drag the flow of the
         tissue around it (the pixels stay unreliable).
+    :param window_margin_px: compute the flow only on the organ mask's bounding box grown by this many
+        pixels (:mod:`surgemod.window`; the estimator reads no flow outside the mask); None: the whole frame.
     :param raft_weights: local RAFT (torchvision raft_large) state-dict file; required for "raft".
     :param raft_iters: RAFT refinement iterations.
     :param device: torch device for RAFT ("cpu", "cuda").
@@ -71,9 +80,11 @@ class FlowConfig:
     fb_check: bool = True
     fb_alpha: float = 0.01
     fb_beta_px2: float = 0.5
+    fb_coarser: int = 1
     photo_threshold_gray: float | None = 20.0
     tool_dilate_px: int = 3
     paint_tool: bool = True
+    window_margin_px: int | None = DEFAULT_MARGIN_PX
     raft_weights: Path | None = None
     raft_iters: int = 12
     device: str = "cpu"
@@ -93,6 +104,10 @@ class FlowConfig:
             )
         if self.tool_dilate_px < 0:
             raise ConfigError("flow.tool_dilate_px", self.tool_dilate_px, ">= 0")
+        if self.fb_coarser not in (0, 1, 2):
+            raise ConfigError("flow.fb_coarser", self.fb_coarser, "0, 1 or 2 pyramid levels")
+        if self.window_margin_px is not None and self.window_margin_px < 0:
+            raise ConfigError("flow.window_margin_px", self.window_margin_px, ">= 0 px, or None for the whole frame")
         if self.raft_iters < 1:
             raise ConfigError("flow.raft_iters", self.raft_iters, ">= 1")
 
@@ -179,10 +194,14 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
-def make_flow_engine(config: FlowConfig) -> tuple[FlowEngine, bool]:
-    """A function (ref, cur, init) -> (H, W, 2) float32 flow, and whether it takes gray images."""
+def make_flow_engine(config: FlowConfig, *, coarser: int = 0) -> tuple[FlowEngine, bool]:
+    """A function (ref, cur, init) -> (H, W, 2) float32 flow, and whether it takes gray images.
+
+    ``coarser``: DIS stops this many pyramid levels above its preset's finest scale (the others ignore it).
+    """
     if config.method == "dis":
         dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[config.dis_preset])
+        dis.setFinestScale(dis.getFinestScale() + coarser)
 
         def run_dis(a: np.ndarray, b: np.ndarray, init: np.ndarray | None) -> np.ndarray:
             # DIS uses a same-size CV_32FC2 input flow as its initialisation
@@ -212,7 +231,7 @@ def forward_backward_reliability(
     :returns: ndarray, shape (H, W), bool; pixels mapped outside the image are unreliable.
     """
     h, w = fwd.shape[:2]
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs, ys = pixel_grid(h, w)
     mx, my = xs + fwd[..., 0], ys + fwd[..., 1]
     b = cv2.remap(bwd, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     fx, fy, bx, by = fwd[..., 0], fwd[..., 1], b[..., 0], b[..., 1]
@@ -232,7 +251,7 @@ def photometric_reliability(
 ) -> np.ndarray:
     """Pixels whose smoothed brightness residual |I_ref(p) − I_t(p + f(p))| is below threshold_gray, (H, W) bool."""
     h, w = ref_gray.shape
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs, ys = pixel_grid(h, w)
     warped = cv2.remap(
         cur_gray.astype(np.float32),
         xs + fwd[..., 0],
@@ -256,7 +275,7 @@ def _tool_on_ref_grid(tool: np.ndarray, fwd: np.ndarray, dilate_px: int) -> np.n
     """Tool pixels of frame t pulled back to the reference grid through the flow (p -> p + f(p))."""
     t = _grow(tool, dilate_px).astype(np.uint8)
     h, w = t.shape
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs, ys = pixel_grid(h, w)
     pulled = cv2.remap(
         t, xs + fwd[..., 0], ys + fwd[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
     )
@@ -279,13 +298,67 @@ def iter_flow(
     """
     config = config or FlowConfig()
     engine, gray = make_flow_engine(config)
+    # the backward flow (frame t -> reference) runs on a second thread while the forward one runs here: OpenCV
+    # releases the GIL, so on two cores they take the time of one. Its own engine: DIS keeps buffers per call.
+    # RAFT holds a network per engine and torch threads itself: it stays one engine, one call after the other.
+    concurrent = config.fb_check and config.method != "raft"
+    backward_engine = make_flow_engine(config, coarser=config.fb_coarser)[0] if concurrent else engine
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flow:backward") if concurrent else None
+    try:
+        yield from _flow_frames(clip, config, engine, backward_engine, pool, gray, tool_mask, progress)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+
+
+@dataclass(frozen=True, eq=False)
+class _Flows:
+    """One frame's flows as :func:`_compute_flows` hands them on: what the reliability tests then need."""
+
+    index: int
+    recorded: np.ndarray
+    gray: np.ndarray
+    tool: np.ndarray | None
+    fwd: np.ndarray
+    bwd: np.ndarray | None
+
+
+def _flow_frames(clip: Clip, config: FlowConfig, engine: FlowEngine, backward_engine: FlowEngine,
+                 pool: ThreadPoolExecutor | None, gray: bool, tool_mask: ToolMask | None,
+                 progress: bool) -> Iterator[FlowFrame]:  # fmt: skip
+    """The body of :func:`iter_flow` (which owns the backward flow's thread): the flows of frame t+1 are computed
+    on a second thread while frame t's reliability is tested here (the flows depend only on the flows before)."""
+    hw = clip.frame_hw
+    assert hw is not None
+    ref_gray: np.ndarray | None = None
+    ref_tool: np.ndarray | None = None  # tissue hidden by the tool in the reference frame: never reliable
+    flows = _compute_flows(clip, config, engine, backward_engine, pool, gray, tool_mask, progress)
+    for f in read_ahead(flows, depth=2, name="surgemod:flow"):
+        if ref_gray is None:
+            ref_gray = f.gray
+            reliable = np.ones(hw, bool)
+        else:
+            reliable = np.ones(hw, bool) if f.bwd is None else \
+                forward_backward_reliability(f.fwd, f.bwd, alpha=config.fb_alpha, beta_px2=config.fb_beta_px2)
+            if config.photo_threshold_gray is not None:
+                reliable &= photometric_reliability(ref_gray, f.gray, f.fwd, threshold_gray=config.photo_threshold_gray)
+        if f.tool is not None:
+            covered = _tool_on_ref_grid(f.tool, f.fwd, config.tool_dilate_px)
+            if ref_tool is None:
+                ref_tool = covered
+            reliable = reliable & ~covered & ~ref_tool
+        yield FlowFrame(index=f.index, flow=f.fwd, reliable=reliable, frame=f.recorded)
+
+
+def _compute_flows(clip: Clip, config: FlowConfig, engine: FlowEngine, backward_engine: FlowEngine,
+                   pool: ThreadPoolExecutor | None, gray: bool, tool_mask: ToolMask | None,
+                   progress: bool) -> Iterator[_Flows]:  # fmt: skip
+    """Each frame checked, its tool painted out, and its forward (and backward) flow, warm-started from the last."""
     hw = clip.frame_hw
     assert hw is not None
     ref_img: np.ndarray | None = None
-    ref_gray: np.ndarray | None = None
     fwd_prev: np.ndarray | None = None
     bwd_prev: np.ndarray | None = None
-    ref_tool: np.ndarray | None = None  # tissue hidden by the tool in the reference frame: never reliable
     ref_frame: np.ndarray | None = None
     ref_painted: np.ndarray | None = None  # the reference frame's tool pixels, grown
     frames = tqdm(clip.iter_frames(), total=clip.n_frames, desc="flow", unit="frame", disable=not progress)
@@ -309,32 +382,18 @@ def iter_flow(
             frame[paint] = ref_frame[paint]
         g = _gray(frame)
         img = g if gray else frame
+        bwd = None
         if ref_img is None:
-            ref_img, ref_gray = img, g
+            ref_img = img
             fwd = np.zeros((*hw, 2), np.float32)
-            reliable = np.ones(hw, bool)
         else:
+            backward = None if pool is None else pool.submit(backward_engine, img, ref_img, bwd_prev)
             fwd = engine(ref_img, img, fwd_prev)
             if config.fb_check:
-                bwd = engine(img, ref_img, bwd_prev)
-                reliable = forward_backward_reliability(
-                    fwd, bwd, alpha=config.fb_alpha, beta_px2=config.fb_beta_px2
-                )
+                bwd = backward_engine(img, ref_img, bwd_prev) if backward is None else backward.result()
                 bwd_prev = bwd
-            else:
-                reliable = np.ones(hw, bool)
-            if config.photo_threshold_gray is not None:
-                assert ref_gray is not None
-                reliable &= photometric_reliability(
-                    ref_gray, g, fwd, threshold_gray=config.photo_threshold_gray
-                )
         fwd_prev = fwd
-        if tool is not None:
-            covered = _tool_on_ref_grid(tool, fwd, config.tool_dilate_px)
-            if ref_tool is None:
-                ref_tool = covered
-            reliable = reliable & ~covered & ~ref_tool
-        yield FlowFrame(index=i, flow=fwd, reliable=reliable, frame=recorded)
+        yield _Flows(index=i, recorded=recorded, gray=g, tool=tool, fwd=fwd, bwd=bwd)
 
 
 def check_raft_available(config: FlowConfig) -> None:

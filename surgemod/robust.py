@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from surgemod.errors import ConfigError
+from surgemod.window import Window
 
 __all__ = ["RobustConfig", "ForceLowPass", "InstrumentMask", "add_robust_arguments", "force_lowpass", "global_shift",
            "robust_from_args", "specular_mask", "reference_region"]
@@ -154,11 +155,9 @@ class InstrumentMask:
         grey = ((hsv[..., 1] <= self.max_saturation * 255) & (hsv[..., 2] >= self.min_value * 255)).astype(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(grey, connectivity=8)
         h, w = grey.shape
-        keep = np.zeros(n, bool)
-        for i in range(1, n):
-            x, y, bw, bh, area = stats[i]
-            touches = x == 0 or y == 0 or x + bw == w or y + bh == h
-            keep[i] = touches and area >= self.min_area_px
+        x, y, bw, bh, area = stats.T  # one row per component, 0 the background (a noisy frame has thousands)
+        keep = ((x == 0) | (y == 0) | (x + bw == w) | (y + bh == h)) & (area >= self.min_area_px)
+        keep[0] = False
         tool = keep[labels].astype(np.uint8)
         if self.dilate_px > 0 and tool.any():
             d = self.dilate_px
@@ -172,23 +171,32 @@ class Stabiliser:
     The flow is then computed between frames that no longer differ by the camera's motion, so the
     flow's own sub-pixel bias (a few % of a shift, texture-dependent) does not leave a residual of
     the sway in the ROI. ECC (enhanced correlation coefficient) ignores gain changes of the frame.
+    With a ``window`` (:class:`surgemod.window.Window`) it registers and returns only that part of the
+    frame: the window of the whole frame moved back, the same pixels for a fraction of the work.
     """
 
-    def __init__(self, region: np.ndarray, *, min_px: int = 50):
-        self.region = region.astype(np.uint8)
+    def __init__(self, region: np.ndarray, *, min_px: int = 50, window: Window | None = None):
+        self.window = window or Window.full(region.shape)
+        # ECC looks only at the region, through a 5 px Gaussian and 3 px gradients: it runs on the region's
+        # bounding box with room for those and the shift, and registers exactly as on the whole frame
+        self.ecc = Window.around(region, margin_px=8).inside(self.window)
+        self.region = self.ecc.crop(self.window.crop(region)).astype(np.uint8)
         self.min_px = min_px
         self._ref: np.ndarray | None = None
         self._warp = np.eye(2, 3, dtype=np.float32)
 
     def __call__(self, frame: np.ndarray, exclude: np.ndarray | None = None) -> tuple[np.ndarray, tuple[float, float]]:
-        """(frame moved back onto the first frame, the (dx right, dy down) px it had moved); the first frame as is."""
-        gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        """(the window of the frame moved back onto the first frame, the (dx right, dy down) px it had moved);
+        the first frame's window as is. ``exclude``: bool, the window's size, pixels not to register on."""
+        win = self.window
+        view = win.crop(frame)
+        gray = cv2.cvtColor(self.ecc.crop(view), cv2.COLOR_RGB2GRAY).astype(np.float32)
         if self._ref is None:
             self._ref = gray
-            return frame, (0.0, 0.0)
-        mask = self.region if exclude is None else (self.region.astype(bool) & ~exclude).astype(np.uint8)
+            return view, (0.0, 0.0)
+        mask = self.region if exclude is None else (self.region.astype(bool) & ~self.ecc.crop(exclude)).astype(np.uint8)
         if int(mask.sum()) < self.min_px:
-            return frame, (0.0, 0.0)
+            return view, (0.0, 0.0)
         warp = self._warp.copy()
         try:
             _, warp = cv2.findTransformECC(self._ref, gray, warp, cv2.MOTION_TRANSLATION,
@@ -196,8 +204,11 @@ class Stabiliser:
         except cv2.error:  # no convergence (a blank or saturated frame): keep the last shift
             warp = self._warp.copy()
         self._warp = warp
-        h, w = gray.shape
-        back = cv2.warpAffine(frame, warp, (w, h), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+        placed = warp.copy()  # window pixel (x, y) comes from frame pixel (x + x0 + dx, y + y0 + dy)
+        placed[0, 2] += win.x0
+        placed[1, 2] += win.y0
+        h, w = win.hw
+        back = cv2.warpAffine(frame, placed, (w, h), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_REFLECT)  # fmt: skip
         return back, (float(warp[0, 2]), float(warp[1, 2]))
 
@@ -212,8 +223,8 @@ def global_shift(flow: np.ndarray, usable: np.ndarray, *, min_px: int = 50) -> n
     idx = np.flatnonzero(usable.ravel())
     if idx.size < min_px:
         return None
-    flat = flow.reshape(-1, 2)[idx]
-    return np.median(flat, axis=0).astype(np.float32)
+    # each component's median from its own contiguous copy: a median over axis 0 of (N, 2) is 4x slower
+    return np.array([np.median(flow[..., c].ravel()[idx]) for c in (0, 1)], np.float32)
 
 
 def reference_region(organ_mask: np.ndarray, roi_mask: np.ndarray | None, *, min_px: int = 50) -> np.ndarray:

@@ -172,6 +172,14 @@ class LiveEstimate:
             yield np.asarray(mm).astype(np.float32) * np.float32(0.001)
 
     def _run(self) -> None:
+        from surgemod.threads import blas_threads
+
+        # one small SVD per frame beside the flow's threads: OpenBLAS's spinning helpers took a third of the
+        # rate (12.8 against 18.0 fps, bench/bench_live_estimate.py); `surgemod estimate` does the same
+        with blas_threads(1):
+            self._estimate()
+
+    def _estimate(self) -> None:
         from surgemod.clip import Clip
         from surgemod.displacement import iter_displacements
         from surgemod.errors import EstimatorError, InputFileError

@@ -1,21 +1,31 @@
-"""Live force estimate against bare OpenCV DIS, side by side in one run: can it keep up with a camera?
+"""Live force estimate against bare OpenCV DIS, side by side in one run: does it keep up with a 30 fps camera?
 
-On the same synthetic 640×480 lattice frames (rendered speckle, the organ mask covering the lattice):
-- DIS alone: OpenCV DIS, medium preset, reference → frame, one thread (``cv2.setNumThreads(1)``);
-- the live estimate (:class:`rig.live.estimate.LiveEstimate`, what ``--modes/--roi`` runs): flow with
-  the forward–backward and brightness checks, filtering, mask, the method-A solve, frames offered as
-  fast as it takes them, end to end (offer → /surgemod/force written);
+On realistic 640×480 footage of the simulated bench (``rig dataset --realism realistic``: shot and read
+noise, gain flicker, blur, lens distortion, JPEG, a swaying mount; the phantom's force-scale poke,
+its organ mask from the dataset), once per camera view (overhead: the bench camera, the organ a
+quarter of the frame; oblique: close and low, the organ filling most of it), on the same decoded frames:
+
+- DIS alone: OpenCV DIS, medium preset, reference → frame, one thread (``cv2.setNumThreads(1)``), on
+  the whole frame;
+- the live estimate (:class:`rig.live.estimate.LiveEstimate`, what ``rig record --modes/--roi`` runs,
+  with the estimator's defaults: ECC stabilisation, instrument and highlight masks, forward–backward and
+  brightness checks, filtering, the method-A solve, the low-pass), frames offered as fast as it takes
+  them, end to end (offer → /surgemod/force written);
 - latency: the same estimate fed at the camera's 30 fps; capture (offer) to publish, p50 and p99,
-  with the frames it had to drop (its queue holds 64).
-The goal of issue 17 is a ratio ≥ 1.0 (the estimate as fast as DIS alone) and ≥ 30 fps.
+  with the frames it dropped (its queue holds 64).
 
-Run:  .venv/bin/python bench/bench_live_estimate.py [--frames 60]    (about a minute on 2 cores)
+The goals of issue 17: estimate ≥ 30 fps, ratio to DIS alone ≥ 1.0, latency p99 ≤ 100 ms.
+
+Run:  .venv/bin/python bench/bench_live_estimate.py [--frames 150] [--data DIR]   (3–4 minutes on 2 cores;
+      the footage is recorded into DIR, default .bench_footage, once, and reused)
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -23,12 +33,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rig.live.estimate import LiveEstimate
+from rig.live.estimate import FORCE_TOPIC, LiveEstimate
 from rig.record.recorder import TimeAnchor
+from surgemod.clip import load_clip
 from surgemod.modes import ModeBasis
-from surgemod.synthetic import LatticeConfig, make_synthetic
 
 TOPIC = "/camera/color/compressed"
+SESSION = "phantom_01_force_scale_static"
 
 
 class _Sink:
@@ -41,7 +52,23 @@ class _Sink:
     def write_raw(
         self, topic: str, suffix: str, message: dict, *, t_host_ns: int, t_capture_ns: int, seq: int
     ) -> None:
-        self.published.append((t_capture_ns, time.monotonic_ns()))
+        if topic == FORCE_TOPIC:  # the overlay image goes out too, every 10th frame
+            self.published.append((t_capture_ns, time.monotonic_ns()))
+
+
+def footage(data: Path, view: str, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(frames (T, 480, 640, 3) uint8 RGB, organ mask) of the phantom's poke seen from ``view``, recorded once."""
+    root = data / view
+    mcap = root / "phantom" / f"{SESSION}.mcap"
+    if not mcap.is_file():
+        print(f"recording the {view} footage into {root} (about a minute) ...", flush=True)
+        subprocess.run([str(Path(sys.executable).with_name("rig")), "dataset", "--sim", "--out", str(root), "--size", "small",
+                        "--image-size", "640x480", "--environments", "phantom", "--no-depth", "--view", view,
+                        "--only", SESSION, "--no-progress"], check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+    clip = load_clip(mcap)
+    frames = np.stack([f for _, f in zip(range(n_frames), clip.iter_frames(), strict=False)])
+    mask = cv2.imread(str(root / "phantom" / "organ_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    return frames, mask
 
 
 def _modes(mask: np.ndarray, path: Path, k: int = 20) -> Path:
@@ -100,29 +127,34 @@ def paced_latency(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=60, help="frames per run (default: %(default)s)")
+    ap.add_argument("--frames", type=int, default=150, help="frames per run (default: %(default)s, 5 s)")
+    ap.add_argument("--data", type=Path, default=Path(".bench_footage"),
+                    help="where the footage is recorded once and reused (default: %(default)s)")  # fmt: skip
+    ap.add_argument("--views", nargs="+", default=["overhead", "oblique"], choices=["overhead", "oblique"])
     a = ap.parse_args()
-    print(f"load average at the start: {', '.join(f'{v:.1f}' for v in os.getloadavg())}", flush=True)
-    s = make_synthetic(
-        LatticeConfig(image_hw=(480, 640), n_natural=4, n_interaction=a.frames, margin_px=12), seed=0
-    )
-    frames = np.stack(list(s.interaction.iter_frames()))
-    x, y = (int(round(c)) for c in s.contact_xy)
-    roi = f"{x - 10},{y - 10},20,20"
-    with tempfile.TemporaryDirectory() as tmp:
-        modes = _modes(s.mask, Path(tmp) / "modes.npz")
-        dis = est = 0.0
-        for _ in range(2):  # best of two, interleaved: other processes share these cores
-            dis = max(dis, dis_alone_fps(frames))  # DIS first: the estimate below uses the cv2 threads back
-            est = max(est, estimate_fps(frames, modes, roi))
-        p50, p99, n_pub, n_drop = paced_latency(frames, modes, roi)
+    rows = []
+    for view in a.views:
+        frames, mask = footage(a.data, view, a.frames)
+        ys, xs = np.nonzero(mask)
+        x, y = int(round(xs.mean())), int(round(ys.mean()))
+        roi = f"{x - 10},{y - 10},20,20"
+        print(f"load average before the {view} runs: {', '.join(f'{v:.1f}' for v in os.getloadavg())}", flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            modes = _modes(mask, Path(tmp) / "modes.npz")
+            dis = est = 0.0
+            for _ in range(2):  # best of two, interleaved: other processes share these cores
+                dis = max(dis, dis_alone_fps(frames))  # DIS first: the estimate below uses the cv2 threads back
+                est = max(est, estimate_fps(frames, modes, roi))
+            p50, p99, n_pub, n_drop = paced_latency(frames, modes, roi)
+        rows.append((view, int(mask.sum()), len(frames), est, dis, p50, p99, n_pub, n_drop))
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    print(f"\nLive estimate vs OpenCV DIS, 640x480, {len(frames)} frames, mask {int(s.mask.sum())} px, K = 20, "
-          f"ROI 20x20 px; {os.cpu_count()} cores, load average {load} at the end")  # fmt: skip
-    print(f"{'estimate fps':>13} {'DIS-alone fps':>14} {'ratio':>6} {'goal':>5} {'latency p50':>12} {'p99':>8} "
-          f"{'at 30 fps: published':>21} {'dropped or late':>16}")  # fmt: skip
-    print(f"{est:>13.1f} {dis:>14.1f} {est / dis:>6.2f} {'1.00':>5} {p50:>10.0f}ms {p99:>6.0f}ms "
-          f"{n_pub:>21d} {n_drop:>16d}")  # fmt: skip
+    print(f"\nLive estimate vs OpenCV DIS on realistic 640x480 sim footage, K = 20, ROI 20x20 px; "
+          f"{os.cpu_count()} cores, load average {load} at the end")  # fmt: skip
+    print(f"{'view':>9} {'mask px':>8} {'frames':>6} {'estimate fps':>13} {'DIS-alone fps':>14} {'ratio':>6} "
+          f"{'goal':>5} {'latency p50':>12} {'p99':>8} {'at 30 fps: published':>21} {'dropped or late':>16}")  # fmt: skip
+    for view, n_px, n, est, dis, p50, p99, n_pub, n_drop in rows:
+        print(f"{view:>9} {n_px:>8d} {n:>6d} {est:>13.1f} {dis:>14.1f} {est / dis:>6.2f} {'1.00':>5} "
+              f"{p50:>10.0f}ms {p99:>6.0f}ms {n_pub:>21d} {n_drop:>16d}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -60,6 +60,10 @@ def read_ahead(items: Iterable[T], depth: int = 2, *, name: str = "read-ahead") 
         except BaseException as exc:  # handed to the consumer, raised there
             put(_Raised(exc))
             return
+        finally:  # a generator stops here, in its own thread: a read-ahead inside it stops its producer in turn
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
         put(_DONE)
 
     thread = threading.Thread(target=produce, name=name, daemon=True)

@@ -35,7 +35,8 @@ class DisplacementFrame:
     :param x: ndarray, shape (2N,) or, with depth, (3N,), float32, px: u of the mask pixels, then v (v up),
         then w (into the tissue).
     :param reliable_fraction: share of mask pixels that passed the reliability tests.
-    :param frame: ndarray, shape (H, W, 3), uint8 RGB: the frame itself (for overlays).
+    :param frame: ndarray, shape (H, W, 3), uint8 RGB: the frame as recorded, whole (for overlays and the
+        modes' reference picture; the flow ran on its window moved back onto frame 0).
     :param shift_px: the global (dx right, dy down) translation removed from the flow, px (zero when off).
     :param reliable_px: ndarray, shape (N,), bool: which mask pixels had reliable flow (the others are
         filled from their neighbours).

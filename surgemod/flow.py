@@ -294,11 +294,13 @@ def iter_flow(
     Frame 0 gets zero flow. With `config.fb_check` the backward flow t → 0 (also warm-started) is
     computed and pixels failing the forward–backward test are marked unreliable; so are pixels
     failing the brightness-residual test (`photo_threshold_gray`) and pixels under the tool, in
-    frame t (pulled back to the reference grid through the flow) or in the reference frame.
+    frame t (pulled back to the reference grid through the flow) or in the reference frame. The flows of
+    the next frame are computed on a second thread while this one's reliability is tested (the backward
+    flow on a third); what comes out is what one thread computes, in order.
     """
     config = config or FlowConfig()
     engine, gray = make_flow_engine(config)
-    # the backward flow (frame t -> reference) runs on a second thread while the forward one runs here: OpenCV
+    # the backward flow (frame t -> reference) runs on a thread of its own while the forward one runs: OpenCV
     # releases the GIL, so on two cores they take the time of one. Its own engine: DIS keeps buffers per call.
     # RAFT holds a network per engine and torch threads itself: it stays one engine, one call after the other.
     concurrent = config.fb_check and config.method != "raft"

@@ -175,7 +175,7 @@ class LiveEstimate:
         from surgemod.threads import blas_threads
 
         # one small SVD per frame beside the flow's threads: OpenBLAS's spinning helpers took a third of the
-        # rate (12.8 against 18.0 fps, bench/bench_live_estimate.py); `surgemod estimate` does the same
+        # rate (12.8 against 18.0 fps, bench/bench_live_estimate.py); every `surgemod` command does the same
         with blas_threads(1):
             self._estimate()
 

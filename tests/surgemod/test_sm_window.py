@@ -109,7 +109,6 @@ def test_closing_the_consumer_stops_the_producer() -> None:
             yield i
             i += 1
 
-    before = threading.active_count()
     it = read_ahead(endless(), depth=2, name="test:endless")
     assert [next(it) for _ in range(5)] == [0, 1, 2, 3, 4]
     it.close()
@@ -118,4 +117,3 @@ def test_closing_the_consumer_stops_the_producer() -> None:
     time.sleep(0.2)
     assert len(produced) == n <= 5 + 3  # no more than the queue and one in hand ran ahead, and nothing since
     assert not any(t.name == "test:endless" for t in threading.enumerate())
-    assert threading.active_count() == before

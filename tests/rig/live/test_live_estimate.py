@@ -69,7 +69,7 @@ def test_live_estimate_equals_surgemod_estimate_on_the_recorded_file(tmp_path, c
         f.seek(0)
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     stats = json.loads(meta["recorder_stats"]["live"])
-    assert stats["estimate"] == {"estimated": len(live), "dropped": 0, "overlays": 7, "error": ""}
+    assert stats["estimate"] == {"estimated": len(live), "dropped": 0, "overlays": 7, "overlays_dropped": 0, "error": ""}
     # no frame or depth is held back once the session is over (the camera sent depth in both cases)
     assert not estimate._colour and not estimate._depth
     assert server.published[FORCE_TOPIC] == len(live)  # recorded and served live
@@ -123,3 +123,51 @@ def test_rgbd_modes_on_a_camera_without_depth_stop_the_estimate_with_one_line_an
     assert stats["estimated"] == 0 and "the camera sends no depth" in stats["error"]
     assert "\n" not in stats["error"]
     assert SessionReader(out).frame_times("/camera/color")[0].size >= 29  # every frame recorded all the same
+
+
+class _Forces:
+    """Stands where the recorder stands: keeps what the estimate writes, by topic."""
+
+    def __init__(self) -> None:
+        from rig.record.recorder import TimeAnchor
+
+        self.anchor = TimeAnchor(monotonic_ns=0, utc_ns=0)
+        self.written: dict[str, list[int]] = {}
+
+    def write_raw(self, topic, suffix, message, *, t_host_ns, t_capture_ns, seq) -> None:
+        self.written.setdefault(topic, []).append(seq)
+
+
+def test_an_overlay_that_takes_long_costs_the_forces_nothing_and_is_dropped_on_a_real_bench(tmp_path):
+    """The overlays are drawn on their own thread: one that draws slowly (here 0.2 s an image) loses overlays,
+    counted, while every frame's force is still written; in a simulated session (blocking) none is lost."""
+    import time
+
+    from rig.live.estimate import FORCE_TOPIC, OVERLAY_TOPIC, LiveEstimate
+
+    modes = _synthetic_modes(tmp_path / "modes.npz")
+    rng = np.random.default_rng(1)
+    frames = [np.clip(rng.normal(128, 40, (*HW, 3)), 0, 255).astype(np.uint8)] * 20
+    for block in (False, True):
+        estimate = LiveEstimate(modes, ROI, block_when_full=block, queue_frames=64, overlay_every=1)
+        slow_draw = estimate._write_overlay
+
+        def draw(*args, _draw=slow_draw):
+            time.sleep(0.2)
+            _draw(*args)
+
+        estimate._write_overlay = draw
+        sink = _Forces()
+        estimate.attach_recorder(sink)
+        for i, f in enumerate(frames):
+            estimate.offer_image("/camera/color/compressed", f, stamp_ns=i, log_time=i)
+        assert estimate.flush(timeout_s=30.0)
+        stats = estimate.stats()
+        assert stats["error"] == "" and stats["dropped"] == 0
+        assert sink.written[FORCE_TOPIC] == list(range(20))  # every force, in order
+        drawn = sink.written.get(OVERLAY_TOPIC, [])
+        assert len(drawn) + stats["overlays_dropped"] == 20 and stats["overlays"] == len(drawn)
+        if block:
+            assert drawn == list(range(20))
+        else:
+            assert stats["overlays_dropped"] > 0  # 20 frames take far less than 20 x 0.2 s to estimate

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.threads import join_started
+from drivers.threads import join_started, put_or_drop
 from rig.errors import UserError
 
 __all__ = ["FORCE_TOPIC", "OVERLAY_TOPIC", "LiveEstimate", "LiveTee"]
@@ -121,12 +121,7 @@ class LiveEstimate:
         if topic != self.camera_topic or self._thread is None or self.error:
             return  # (after an error the estimate has stopped: nothing would take the frame)
         item = (image, depth if self.modes.has_depth else None, fx_px, int(stamp_ns), int(log_time))
-        if self._block:
-            self._frames.put(item)
-            return
-        try:
-            self._frames.put_nowait(item)
-        except queue.Full:
+        if not put_or_drop(self._frames, item, block=self._block):
             self.dropped += 1
 
     def flush(self, timeout_s: float = 2.0) -> bool:
@@ -299,12 +294,7 @@ class _OverlayDrawer:
 
     def offer(self, *item: Any) -> None:
         """Queue (image, x, (u, v), stamp, log time, index) for drawing."""
-        if self._block:
-            self._queue.put(item)
-            return
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        if not put_or_drop(self._queue, item, block=self._block):
             self._estimate.overlays_dropped += 1
 
     def close(self) -> None:

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.threads import join_started
+from drivers.threads import join_started, put_or_drop
 from rig.errors import UserError
 from rig.live.config import LiveConfig
 from rig.record.frames import TF_STATIC_TOPIC
@@ -209,12 +209,7 @@ class LiveServer:
     def _enqueue(self, topic: str, item: _Message | _Frame | _Relatch) -> None:
         if self._closed:
             return
-        if self._block:
-            self._queue.put(item)
-            return
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        if not put_or_drop(self._queue, item, block=self._block):
             with self._lock:
                 self.dropped[topic] += 1
                 for stats in self._clients.values():

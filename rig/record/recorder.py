@@ -36,7 +36,7 @@ from drivers.base import (
     Sample,
     WrenchSample,
 )
-from drivers.threads import join_started
+from drivers.threads import join_started, put_or_drop
 from rig.errors import RecorderError
 from rig.record import messages as msgs
 from rig.record.clockonline import OnlineClock
@@ -379,12 +379,7 @@ class Recorder:
                     self.dropped[topic] += 1
                     return
                 self._queued_bytes += nbytes
-        if self._block:
-            self._queue.put(item)
-            return
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        if not put_or_drop(self._queue, item, block=self._block):
             self._release(item)
             self.dropped[topic] += 1
 

@@ -20,7 +20,7 @@ from surgemod.clip import Clip
 from surgemod.depth import depth_displacement, mean_depth
 from surgemod.errors import InputFileError, MaskSizeError
 from surgemod.filtering import FilterConfig, contrast_weight, masked_vector, normalized_convolution
-from surgemod.flow import FlowConfig, ToolMask, iter_flow
+from surgemod.flow import FlowConfig, ToolMask, flow_window, iter_flow
 from surgemod.masks import check_mask
 from surgemod.robust import RobustConfig, Stabiliser, global_shift, specular_mask
 from surgemod.window import Window
@@ -78,7 +78,7 @@ def iter_displacements(
     depths = _depth_frames(clip, filtering.depth_reference_frames) if depth else None
     robust = robust or RobustConfig()
     region = mask if reference is None else check_mask(reference, clip.frame_hw, what="reference region")
-    window = Window.around(mask, margin_px=flow.window_margin_px)
+    window = flow_window(mask, flow)
     prepared = _Prepared(clip, window, region=region, tool_mask=tool_mask, robust=robust, depths=depths)
     region = window.crop(region)
     flat = np.flatnonzero(window.crop(mask).ravel())

@@ -11,6 +11,7 @@ torchvision from a local weights file only (never downloaded).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from tqdm import tqdm
 from surgemod.ahead import read_ahead
 from surgemod.clip import Clip
 from surgemod.errors import ConfigError, InputFileError, MaskSizeError, MissingDependencyError
-from surgemod.window import DEFAULT_MARGIN_PX, pixel_grid
+from surgemod.window import DEFAULT_MARGIN_PX, Window, pixel_grid
 
 __all__ = [
     "FlowConfig",
@@ -37,6 +38,7 @@ __all__ = [
     "forward_backward_reliability",
     "photometric_reliability",
     "make_flow_engine",
+    "flow_window",
 ]
 
 FlowMethod = Literal["dis", "farneback", "raft"]
@@ -69,7 +71,8 @@ class FlowConfig:
         by the reference frame's before the flow, so the moving silhouette cannot drag the flow of the
         tissue around it (the pixels stay unreliable).
     :param window_margin_px: compute the flow only on the organ mask's bounding box grown by this many
-        pixels (:mod:`surgemod.window`; the estimator reads no flow outside the mask); None: the whole frame.
+        pixels and laid on DIS's grid (:func:`flow_window`; the estimator reads no flow outside the mask);
+        None: the whole frame.
     :param raft_weights: local RAFT (torchvision raft_large) state-dict file; required for "raft".
     :param raft_iters: RAFT refinement iterations.
     :param device: torch device for RAFT ("cpu", "cuda").
@@ -219,6 +222,32 @@ def make_flow_engine(config: FlowConfig, *, coarser: int = 0) -> tuple[FlowEngin
     from surgemod.raft import make_raft_engine
 
     return make_raft_engine(config), False
+
+
+#: (finest scale, patch size, patch stride) of OpenCV's DIS presets (``cv2.DISOpticalFlow_create(preset)``)
+_DIS_GRID = {"ultrafast": (2, 8, 4), "fast": (2, 8, 4), "medium": (1, 8, 3)}
+
+
+def flow_window(mask: np.ndarray, config: FlowConfig) -> Window:
+    """The window the flow runs on: the organ mask's bounding box grown by ``config.window_margin_px``, laid on DIS's
+    grid of the whole frame.
+
+    DIS builds a pyramid (2× steps down to a coarsest scale it picks from the image's size) and lays a grid of
+    patches every ``stride`` pixels of each level from the image's corner. A window that starts on a multiple of
+    stride × 2^coarsest, spans whole pyramid steps and keeps the frame's coarsest scale sees the same pyramid
+    pixels and the same patches as the whole frame; only what lies beyond its edges differs. On realistic bench
+    footage that brought the flow inside the mask within 0.002–0.005 px of the whole frame's, against
+    0.013–0.028 px for the same window off the grid.
+    """
+    h, w = mask.shape
+    window = Window.around(mask, margin_px=config.window_margin_px)
+    if config.method != "dis" or window == Window.full((h, w)):
+        return window
+    finest, patch, stride = _DIS_GRID[config.dis_preset]
+    # OpenCV's choice (dis_flow.cpp): min(int(log2(max side / (4 · patch)) + 0.5), int(log2(min side / patch)))
+    coarsest = max(finest, min(int(math.log2(max(h, w) / (4.0 * patch)) + 0.5), int(math.log2(min(h, w) / patch))))
+    sides = (patch << coarsest, math.ceil(4 * patch * 2 ** (coarsest - 0.5)))  # the least that keeps that scale
+    return window.on_grid((h, w), origin_step=stride << coarsest, size_step=1 << coarsest, min_sides=sides)
 
 
 def forward_backward_reliability(

@@ -2,12 +2,13 @@
 
 The estimator only ever reads the flow inside the organ mask, and on the bench camera's view the
 organ fills a quarter of the frame, so computing the flow, its reliability checks and the filtering on
-a window around the mask does the same work on fewer pixels (half of them on the 640×480 overhead
-view). DIS is not local, though: its coarse pyramid levels and its propagation see the whole
-picture, so the flow on a window differs from the whole frame's by ~0.01 px on average inside the
-mask (a different, equally valid patch grid), and a margin of 64 px (a coarse patch: 8 px at 1/8
-scale) keeps what the scores feel small: on the paper-size realistic dataset (seed 0) CC on the norm
-moved 0.902 → 0.896 (32 px: 0.891; clips by ±0.05 either way, the shear ones most).
+a window around the mask does the same work on fewer pixels (a third of them on the 640×480 overhead
+view). DIS is not local, though: its coarse pyramid levels and its propagation see the whole picture.
+A window that cuts the frame anywhere gives a different, equally valid answer (0.013–0.028 px from the
+whole frame's inside the mask on realistic bench footage, which moved CC on the norm of the paper-size
+realistic dataset by −0.006 and two cells by −0.022). So the flow's window is laid on DIS's own grid
+(:func:`surgemod.flow.flow_window`, with :meth:`Window.on_grid`): the same pyramid pixels and patches
+as the whole frame, and a flow within 0.002–0.008 px of the whole frame's with a 32 px margin.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 __all__ = ["Window", "DEFAULT_MARGIN_PX", "margin_arg", "pixel_grid"]
 
 #: pixels the window extends beyond the organ mask's bounding box on every side (clipped to the frame)
-DEFAULT_MARGIN_PX = 64
+DEFAULT_MARGIN_PX = 32
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,29 @@ class Window:
     def crop(self, image: np.ndarray) -> np.ndarray:
         """The window of an (H, W, ...) array (a view)."""
         return image[self.y0 : self.y1, self.x0 : self.x1]
+
+    def on_grid(self, hw: tuple[int, int], *, origin_step: int, size_step: int,
+                min_sides: tuple[int, int] = (0, 0)) -> Window:  # fmt: skip
+        """This window grown (inside the (H, W) frame) to start on multiples of ``origin_step``, to span multiples of
+        ``size_step`` unless it reaches the frame's far edge, and to have a short and a long side of at least
+        ``min_sides`` where the frame allows.
+
+        >>> Window(69, 437, 111, 529).on_grid((480, 640), origin_step=48, size_step=16)
+        Window(y0=48, y1=448, x0=96, x1=544)
+        >>> Window(200, 230, 300, 330).on_grid((480, 640), origin_step=48, size_step=16, min_sides=(128, 368))
+        Window(y0=192, y1=320, x0=240, x1=608)
+        """
+        spans = [(self.y0, self.y1, int(hw[0])), (self.x0, self.x1, int(hw[1]))]
+        short = 0 if spans[0][1] - spans[0][0] <= spans[1][1] - spans[1][0] else 1
+        out: list[int] = []
+        for axis, (lo, hi, n) in enumerate(spans):
+            least = min_sides[0] if axis == short else min_sides[1]
+            lo -= lo % origin_step
+            while max(hi, lo + least) > n and lo >= origin_step:  # the frame's far edge: start earlier instead
+                lo -= origin_step
+            hi = max(hi, lo + least)
+            out += [lo, min(n, lo + -(-(hi - lo) // size_step) * size_step)]
+        return Window(out[0], out[1], out[2], out[3])
 
     def inside(self, outer: Window) -> Window:
         """This window (clipped to ``outer``) in the coordinates of ``outer``: to crop what ``outer`` cropped.

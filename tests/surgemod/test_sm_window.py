@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 
@@ -12,7 +13,7 @@ from surgemod.ahead import read_ahead
 from surgemod.clip import Clip
 from surgemod.displacement import iter_displacements
 from surgemod.errors import InputFileError
-from surgemod.flow import FlowConfig
+from surgemod.flow import FlowConfig, flow_window
 from surgemod.robust import Stabiliser
 from surgemod.window import Window
 from tests.surgemod.test_sm_robust import HW, colour, poked, shifted, speckle
@@ -39,6 +40,27 @@ def test_the_window_is_the_masks_bounding_box_grown_and_clipped_to_the_frame() -
     edge[0:10, 300:] = True
     assert Window.around(edge, margin_px=32) == Window(0, 42, 268, 320)
     assert Window.around(np.zeros(HW, bool)) == Window.full(HW)  # nothing to bound: the whole frame
+
+
+def test_the_flow_window_lies_on_dis_grid_and_gets_the_whole_frames_flow_inside_the_mask() -> None:
+    """DIS lays its pyramid and its patches from the image's corner: a window on that grid (for 320x240, medium:
+    coarsest scale 3, patches every 3 px of each level, so origins on multiples of 24 and sizes of 8) sees the same
+    pyramid pixels and patches as the whole frame, and its flow inside the mask is the whole frame's but for what
+    lies beyond its edges; the same window a few pixels off the grid is not."""
+    organ = _organ()
+    win = flow_window(organ, FlowConfig())
+    assert (win.y0 % 24, win.x0 % 24, win.hw[0] % 8, win.hw[1] % 8) == (0, 0, 0, 0)
+    assert win.crop(organ).sum() == organ.sum() and max(win.hw) >= 181  # the whole frame's coarsest scale kept
+    assert flow_window(organ, FlowConfig(method="farneback")) == Window.around(organ, margin_px=32)  # no grid there
+    a, b = (cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in _poke_clip([(0.0, 0.0), (0.45, -0.3)]).iter_frames())
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    whole = dis.calc(a, b, None)[organ]
+
+    def error(w: Window) -> float:
+        return float(np.abs(dis.calc(w.crop(a).copy(), w.crop(b).copy(), None)[w.crop(organ)] - whole).mean())
+
+    on_grid, off_grid = error(win), error(Window(win.y0 + 5, win.y1, win.x0 + 7, win.x1))
+    assert on_grid < 0.005 and on_grid < off_grid / 3, (on_grid, off_grid)
 
 
 def test_the_stabiliser_on_a_window_registers_and_moves_back_exactly_what_it_does_on_the_whole_frame() -> None:

@@ -438,10 +438,14 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     _print("\n== resident memory (bench process) ==")
     for t_min, mb in rss[:: max(1, len(rss) // 20)] + [rss[-1]]:
         _print(f"  {t_min:6.1f} min  {mb:8.1f} MB")
-    total_min = rss[-1][0]
-    ref = next((mb for t, mb in rss if t >= total_min - 50.0), rss[0][1])
+    # the last sample is taken after the session closed (the file's summary written): not the soak's growth
+    running, closed = (rss[:-1], rss[-1]) if len(rss) > 2 else (rss, rss[-1])
+    total_min = running[-1][0]
+    ref = next((mb for t, mb in running if t >= total_min - 50.0), running[0][1])
     _print(
-        f"  growth over the last {min(50.0, total_min):.0f} min: {100.0 * (rss[-1][1] - ref) / ref:+.2f} %"
+        f"  growth over the last {min(50.0, total_min):.0f} min while recording: "
+        f"{100.0 * (running[-1][1] - ref) / ref:+.2f} % ({ref:.1f} -> {running[-1][1]:.1f} MB); "
+        f"after the session closed: {closed[1]:.1f} MB"
     )
     _print("\n== queue high-water marks ==")
     for name, n in queue_high.items():

@@ -15,6 +15,8 @@ from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.writer import McapROS2WriteError
 from mcap_ros2.writer import Writer as Ros2Writer
 
+from rig.record.chunk_index import pack_chunk_indexes
+
 __all__ = ["LiveSink", "Ros2TeeWriter"]
 
 
@@ -39,7 +41,12 @@ class LiveSink(Protocol):
 
 
 class Ros2TeeWriter(Ros2Writer):
-    """mcap-ros2-support's :class:`~mcap_ros2.writer.Writer`, whose ``write_message`` returns the CDR bytes."""
+    """mcap-ros2-support's :class:`~mcap_ros2.writer.Writer`, whose ``write_message`` returns the CDR bytes, and
+    whose chunk indexes are kept packed until the summary (:mod:`rig.record.chunk_index`)."""
+
+    def __init__(self, output: Any, **kwargs: Any) -> None:
+        super().__init__(output, **kwargs)
+        pack_chunk_indexes(self._writer)
 
     def write_message(  # type: ignore[override]
         self, topic: str, schema: Any, message: Any, log_time: int | None = None,

@@ -56,11 +56,13 @@ from surgemod.evaluation.config import EnvContext, EvaluateConfig
 from surgemod.evaluation.groundtruth import CameraModel, ToolGeometry, read_streams
 from surgemod.evaluation.scoring import ClipScore, ControlScore
 from surgemod.evaluation.segments import prepare, session_clip
+from surgemod.flow import FlowConfig
 from surgemod.masks import load_mask
 from surgemod.modes import ModeBasis, ModeConfig
 from surgemod.pipeline import ModesPipelineConfig, compute_modes
 from surgemod.robust import add_robust_arguments, robust_from_args
 from surgemod.solve import DEFAULT_DEPTH_ROI_SCALE, DEFAULT_RESIDUAL
+from surgemod.window import DEFAULT_MARGIN_PX, margin_arg
 
 __all__ = ["EvaluateConfig", "ClipScore", "ControlScore", "Evaluation", "evaluate_dataset", "load_manifest"]
 
@@ -314,6 +316,9 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth-roi-scale", type=float, default=DEFAULT_DEPTH_ROI_SCALE,
                    help=f"with --depth: n from the depth change of a region this many times the ROI's size (default "
                    f"{DEFAULT_DEPTH_ROI_SCALE:g}; 1: the ROI itself)")  # fmt: skip
+    p.add_argument("--flow-window", type=margin_arg, default=DEFAULT_MARGIN_PX, metavar="PX|whole",
+                   help=f"flow on the organ mask's box grown by PX (default {DEFAULT_MARGIN_PX}), on DIS's grid; whole: "
+                   "the whole frame (the scores agree within 0.002 on the paper-size realistic dataset)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no per-session lines")
     add_robust_arguments(p)
     add_execution_arguments(p)
@@ -334,7 +339,7 @@ def _run(a: argparse.Namespace) -> int:
                          roi_offset_mm=a.roi_offset_mm, pump_compensation=a.pump_compensation,
                          paint_tool=not a.no_paint_tool, plots=not a.no_plots, only=a.only, residual=a.residual,
                          signal_fraction=a.signal_fraction, robust=robust_from_args(a), depth=a.depth,
-                         depth_roi_scale=a.depth_roi_scale)  # fmt: skip
+                         depth_roi_scale=a.depth_roi_scale, flow=FlowConfig(window_margin_px=a.flow_window))  # fmt: skip
     report = Storage.at(a.out if a.out is not None else f"{data.url.rstrip('/')}/report")
     try:
         evaluate_dataset(a.dataset, report.url, config=cfg, execution=execution_config(a),

@@ -349,6 +349,7 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
         "config": {"k": cfg.k, "method": cfg.method, "max_lag_s": cfg.max_lag_s, "roi_size_mm": cfg.roi_size_mm,
                    "roi_offset_mm": cfg.roi_offset_mm, "settle_s": cfg.settle_s, "pump_compensation": cfg.pump_compensation,
                    "paint_tool": cfg.paint_tool, "flow": cfg.flow.method, "dis_preset": cfg.flow.dis_preset,
+                   "flow_window_px": cfg.flow.window_margin_px, "fb_coarser": cfg.flow.fb_coarser,
                    "residual": cfg.residual, "signal_fraction": frac, "depth": cfg.depth,
                    "depth_roi_scale": cfg.depth_roi_scale if cfg.depth else None},
         "std": "population (ddof = 0) across clips",

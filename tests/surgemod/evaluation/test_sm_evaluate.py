@@ -29,6 +29,7 @@ from surgemod.evaluation.report import (
 from surgemod.evaluation.scoring import signal_ratios
 from surgemod.evaluation.segments import groups, pressure_response, pump_template, roi_box
 from surgemod.flow import ArrayToolMask, FlowConfig, iter_flow
+from surgemod.window import DEFAULT_MARGIN_PX
 
 
 def _score(env: str, variant: str, force: str, ncc: float) -> SimpleNamespace:
@@ -287,6 +288,7 @@ def test_cli_evaluate_twice_gives_identical_numbers(phantom_dataset, evaluation,
     first = (evaluation.out_dir / "tables.json").read_bytes()
     assert (tmp_path / "again" / "tables.json").read_bytes() == first
     assert json.loads(first)["config"]["pump_compensation"] == "pressure"
+    assert json.loads(first)["config"]["flow_window_px"] == DEFAULT_MARGIN_PX  # the report says where the flow ran
 
 
 def test_cli_evaluate_without_a_dataset_is_one_line_exit_2(tmp_path, capsys) -> None:

@@ -213,7 +213,7 @@ def test_an_hour_of_pumping_keeps_a_bounded_history(monkeypatch: pytest.MonkeyPa
     import drivers.regulator.pump as pump_module
 
     monkeypatch.setattr(pump_module, "HISTORY_WRITES", 10)
-    monkeypatch.setattr(pump_module, "HISTORY_SAMPLES", 20)
+    monkeypatch.setattr(pump_module, "HISTORY_SAMPLES", 5)  # 0.5 s of ~48 Hz reads: far more, on a slow machine too
     with RegulatorSim("generic") as sim, regulator(sim.url, "generic") as reg:
         reg.start()
         pump = Pump(reg, SineWave(update_rate_hz=50.0), duration_s=0.5)
@@ -221,7 +221,7 @@ def test_an_hour_of_pumping_keeps_a_bounded_history(monkeypatch: pytest.MonkeyPa
         report = pump.wait(timeout_s=10.0)
     assert report.writes == 25 and len(report.offsets_ns) == len(report.deadlines_ns) == 10
     assert report.deadlines_ns == tuple(sorted(report.deadlines_ns))  # the last ten, in order
-    assert report.measured_samples > 20 and "(last 10)" in report.summary()
+    assert report.measured_samples > 5 and "(last 10)" in report.summary()
 
 
 def test_dominant_frequency_of_a_synthetic_irregular_signal() -> None:

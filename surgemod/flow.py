@@ -236,8 +236,8 @@ def flow_window(mask: np.ndarray, config: FlowConfig) -> Window:
     patches every ``stride`` pixels of each level from the image's corner. A window that starts on a multiple of
     stride × 2^coarsest, spans whole pyramid steps and keeps the frame's coarsest scale sees the same pyramid
     pixels and the same patches as the whole frame; only what lies beyond its edges differs. On realistic bench
-    footage that brought the flow inside the mask within 0.002–0.005 px of the whole frame's, against
-    0.013–0.028 px for the same window off the grid.
+    footage (overhead view) that brought the flow inside the mask within 0.002–0.008 px of the whole frame's,
+    against 0.013–0.033 px for a window off the grid.
     """
     h, w = mask.shape
     window = Window.around(mask, margin_px=config.window_margin_px)

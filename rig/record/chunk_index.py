@@ -2,10 +2,10 @@
 
 The recorder flushes a chunk every second so that a crash loses at most a second, and the MCAP
 summary written at close lists every chunk (a ``ChunkIndex`` record with one message-index offset
-per channel in it). The ``mcap`` writer keeps those as Python objects until then, about 1.5 KB each:
-3,600 an hour, which the one-hour soak saw as resident memory growing 5.4 MB an hour (+4.9 % over
+per channel in it). The ``mcap`` writer keeps those as Python objects until then, about 1.3 KB each with
+a session's channels: 3,600 an hour, which the one-hour soak saw as resident memory growing 5.4 MB an hour (+4.9 % over
 its last 50 minutes, the goal being 5 %). Kept as the bytes the summary will hold they take about
-a tenth of that, and the file is byte-for-byte the same.
+a sixth of that (~0.2 KB), and the file is byte-for-byte the same.
 """
 
 from __future__ import annotations

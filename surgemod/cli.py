@@ -27,7 +27,7 @@ from pathlib import Path
 from rig.execution.errors import ExecutionError
 from surgemod.errors import ConfigError, EstimatorError
 from surgemod.robust import add_robust_arguments, robust_from_args
-from surgemod.window import DEFAULT_MARGIN_PX, margin_arg
+from surgemod.window import add_flow_window_argument
 
 __all__ = ["Subcommand", "register", "SUBCOMMANDS", "EXTRA_SUBCOMMAND_MODULES", "build_parser", "main"]
 
@@ -122,9 +122,7 @@ def _add_input_arguments(p: argparse.ArgumentParser, *, default_segment: str) ->
     )
     g.add_argument("--fb-coarser", type=int, choices=[0, 1, 2], default=1, metavar="N",
                    help="backward flow of the reliability test N pyramid levels coarser (default 1: half resolution)")
-    g.add_argument("--flow-window", type=margin_arg, default=DEFAULT_MARGIN_PX, metavar="PX|whole",
-                   help=f"flow only on the organ mask's box grown by PX (default {DEFAULT_MARGIN_PX}), on DIS's pyramid "
-                        "grid; whole: the whole frame")  # fmt: skip
+    add_flow_window_argument(g)
     g.add_argument("--raft-weights", type=Path, help="local torchvision raft_large weights (.pth); never downloaded")
     g.add_argument("--device", default="cpu", help="torch device for RAFT (cpu, cuda)")
     g.add_argument("--sigma-px", type=float, default=3.0, help="normalised-convolution sigma in px (default 3)")

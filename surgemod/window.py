@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Window", "DEFAULT_MARGIN_PX", "margin_arg", "pixel_grid"]
+__all__ = ["Window", "DEFAULT_MARGIN_PX", "add_flow_window_argument", "margin_arg", "pixel_grid"]
 
 #: pixels the window extends beyond the organ mask's bounding box on every side (clipped to the frame)
 DEFAULT_MARGIN_PX = 32
@@ -120,3 +120,10 @@ def margin_arg(text: str) -> int | None:
     if not text.isdigit():
         raise argparse.ArgumentTypeError(f"{text!r}: a margin in whole pixels (>= 0) or 'whole'")
     return int(text)
+
+
+def add_flow_window_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--flow-window PX|whole`` (into ``flow_window``), shared by the estimator's subcommands and ``surgemod evaluate``."""
+    parser.add_argument("--flow-window", type=margin_arg, default=DEFAULT_MARGIN_PX, metavar="PX|whole",
+                        help=f"flow only on the organ mask's box grown by PX (default {DEFAULT_MARGIN_PX}), on DIS's "
+                        "pyramid grid; whole: the whole frame")  # fmt: skip

@@ -62,7 +62,7 @@ from surgemod.modes import ModeBasis, ModeConfig
 from surgemod.pipeline import ModesPipelineConfig, compute_modes
 from surgemod.robust import add_robust_arguments, robust_from_args
 from surgemod.solve import DEFAULT_DEPTH_ROI_SCALE, DEFAULT_RESIDUAL
-from surgemod.window import DEFAULT_MARGIN_PX, margin_arg
+from surgemod.window import add_flow_window_argument
 
 __all__ = ["EvaluateConfig", "ClipScore", "ControlScore", "Evaluation", "evaluate_dataset", "load_manifest"]
 
@@ -316,9 +316,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth-roi-scale", type=float, default=DEFAULT_DEPTH_ROI_SCALE,
                    help=f"with --depth: n from the depth change of a region this many times the ROI's size (default "
                    f"{DEFAULT_DEPTH_ROI_SCALE:g}; 1: the ROI itself)")  # fmt: skip
-    p.add_argument("--flow-window", type=margin_arg, default=DEFAULT_MARGIN_PX, metavar="PX|whole",
-                   help=f"flow on the organ mask's box grown by PX (default {DEFAULT_MARGIN_PX}), on DIS's grid; whole: "
-                   "the whole frame (the scores agree within 0.002 on the paper-size realistic dataset)")  # fmt: skip
+    add_flow_window_argument(p)
     p.add_argument("--quiet", action="store_true", help="no per-session lines")
     add_robust_arguments(p)
     add_execution_arguments(p)

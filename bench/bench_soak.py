@@ -88,8 +88,12 @@ def _inject(bench: Any, kind: str) -> float:
 
 def _serve(conn: Any) -> None:
     """The child: the protocol-level sim bench, driven over ``conn`` until told to stop."""
+    from gc_pauses import GcPauses
+
     from rig.simbench import ProtocolSimBench, ProtocolSimBenchConfig
     from sim.phantom import PhantomConfig
+
+    gc_pauses = GcPauses().install()
 
     # the coarsest phantom grid: the soak is about drivers and files, and a 2-core machine shared
     # with other jobs must keep the paced physics ahead of real time
@@ -112,6 +116,7 @@ def _serve(conn: Any) -> None:
                     "arm_replies": list(bench.arm_sim.reply_times.get("ReadActPos", ())),
                     "regulator_reads": list(bench.regulator_sim.read_times),
                     "regulator_writes": [w.t_ns for w in bench.regulator_sim.writes],
+                    "gc": list(gc_pauses.pauses),
                 })  # fmt: skip
             elif cmd == "next_index":
                 conn.send(bench.ft_sim.next_index)
@@ -312,9 +317,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
+    from gc_pauses import GcPauses
+
     from rig.bench_config import parse_bench_config
     from rig.protocol import load_protocol
     from rig.protocol.runner import SessionRunner
+
+    gc_pauses = GcPauses().install()
 
     ctx = mp.get_context("spawn")
     conn, child_conn = ctx.Pipe()
@@ -428,12 +437,13 @@ def main(argv: list[str] | None = None) -> int:
         conn.send(("stop",))
         conn.recv()
     child.join(10)
-    report(args, rss, queue_high, faults, sessions, ledger)
+    report(args, rss, queue_high, faults, sessions, ledger, gc_pauses.pauses)
     return 0
 
 
 def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int], faults: list[FaultRecord],
-           sessions: list[SessionLog], ledger: dict[str, Any]) -> None:  # fmt: skip
+           sessions: list[SessionLog], ledger: dict[str, Any],
+           gc_bench: list[tuple[int, int, float]]) -> None:  # fmt: skip
     """Read the files back and print the soak's figures."""
     _print("\n== resident memory (bench process) ==")
     for t_min, mb in rss[:: max(1, len(rss) // 20)] + [rss[-1]]:
@@ -441,9 +451,10 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     # the last sample is taken after the session closed (the file's summary written): not the soak's growth
     running, closed = (rss[:-1], rss[-1]) if len(rss) > 2 else (rss, rss[-1])
     total_min = running[-1][0]
-    ref = next((mb for t, mb in running if t >= total_min - 50.0), running[0][1])
+    span = min(50.0, total_min * 5 / 6)  # an hour's last 50 min; a shorter run's after its first sixth
+    ref = next((mb for t, mb in running if t >= total_min - span), running[0][1])
     _print(
-        f"  growth over the last {min(50.0, total_min):.0f} min while recording: "
+        f"  growth over the last {span:.0f} min while recording: "
         f"{100.0 * (running[-1][1] - ref) / ref:+.2f} % ({ref:.1f} -> {running[-1][1]:.1f} MB); "
         f"after the session closed: {closed[1]:.1f} MB"
     )
@@ -457,6 +468,7 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     got_tot = dict(sent_tot)
     lost_in, lost_out = dict(sent_tot), dict(sent_tot)
     lost_out_at: dict[str, list[float]] = {k: [] for k in sent_tot}  # soak minutes, for the report
+    lost_out_mono: dict[str, list[int]] = {k: [] for k in sent_tot}  # host monotonic ns, against GC pauses
     t_first = sessions[0].t_open_ns if sessions else 0
     for s in sessions:
         if not s.path.exists() or s.utc_minus_mono_ns == 0:
@@ -495,6 +507,7 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
                 (lost_in if inside else lost_out)["ft"] += 1
                 if not inside:
                     lost_out_at["ft"].append((t - off - t_first) / 60e9)
+                    lost_out_mono["ft"].append(t - off)
         for name, sim_times, topic in (("arm", ledger["arm_replies"], "/arm/state"),
                                        ("regulator", ledger["regulator_reads"], "/regulator/pressure")):  # fmt: skip
             got_t = data[topic][0]
@@ -509,6 +522,7 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
                 (lost_in if inside else lost_out)[name] += 1
                 if not inside:
                     lost_out_at[name].append((t - off - t_first) / 60e9)
+                    lost_out_mono[name].append(t - off)
         cmds = data["/arm/command"][0]
         _print(f"\n  {s.path.name}: {s.status} {s.trip}; /arm/command {len(cmds)} messages")
     _print("\n== messages: sent by the simulator vs in the file ==")
@@ -520,7 +534,10 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     )
     for name, at in lost_out_at.items():
         if at:
-            _print(f"  {name} lost outside the fault windows at (min): " + ", ".join(f"{t:.2f}" for t in at[:20]))
+            _print(
+                f"  {name} lost outside the fault windows at (min): " + ", ".join(f"{t:.2f}" for t in at[:20])
+            )
+    _print_gc(gc_bench, ledger.get("gc", []), lost_out_mono, t_first)
     _print("\n== faults ==")
     _print(f"  {'t_min':>6}  {'fault':<22}{'lasts_s':>8}{'outage_s':>10}{'recovery_s':>12}")
     t0 = sessions[0].t_open_ns if sessions else 0
@@ -533,6 +550,26 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
         f"  worst recovery: {worst:.3f} s over {len(faults)} faults; sessions: "
         + ", ".join(f"{s.path.name} {s.status}" for s in sessions)
     )
+
+
+def _print_gc(gc_bench: list[tuple[int, int, float]], gc_sims: list[tuple[int, int, float]],
+              lost_out_mono: dict[str, list[int]], t_first: int) -> None:  # fmt: skip
+    """Full collections in each process, and which losses outside the faults' windows lie beside one."""
+    from gc_pauses import near
+
+    _print("\n== garbage collections: the full ones (generation 2) and any younger one of 5 ms or more ==")
+    for label, pauses in (("bench", gc_bench), ("simulators", gc_sims)):
+        full = [d for _s, g, d in pauses if g == 2]
+        _print(f"  {label}: {len(full)} full, longest {1e3 * max(full, default=0.0):.0f} ms; "
+               f"{len(pauses) - len(full)} younger ones of 5 ms or more; over 20 ms at (min, gen, ms): "
+               + ", ".join(f"{(s - t_first) / 60e9:.2f} {g} {1e3 * d:.0f}" for s, g, d in pauses if d > 0.02))  # fmt: skip
+    for name, ts in lost_out_mono.items():
+        if not ts:
+            continue
+        by_bench = sum(near(gc_bench, t, before_ns=50_000_000, after_ns=250_000_000) for t in ts)
+        by_sims = sum(near(gc_sims, t, before_ns=50_000_000, after_ns=250_000_000) for t in ts)
+        _print(f"  {name}: of {len(ts)} lost outside the fault windows, {by_bench} lie beside a bench collection "
+               f"and {by_sims} beside a simulators' one (a pause from 50 ms before to 250 ms after)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -321,6 +321,10 @@ class Frame:
             raise CodecError(f"Frame values must be 3 + 3 float32-range numbers ({exc})") from None
         return _HEAD.pack(HEADER, check.length_field, self.package) + data + check.check_value(data)
 
+    def payload(self) -> bytes:
+        """The 24 data bytes (six float32), the inverse of :meth:`from_payload`."""
+        return _VALUES.pack(*self.force_n, *self.torque_nm)
+
     @classmethod
     def decode(cls, data: bytes, check: CheckMode = CheckMode.SUM) -> Frame:
         """Parse exactly one frame (no leading or trailing bytes); :class:`CodecError` if invalid."""

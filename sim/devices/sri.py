@@ -28,19 +28,11 @@ from typing import Self
 from drivers.sri.codec import Ack, CheckMode, CodecError, Command, Frame, UploadFormat
 from drivers.threads import join_started
 from sim.devices.byte_ports import BytePort, PtyPort, TcpPort
-from sim.devices.sri_faults import SriFaults, SriLedger, Wrench6, _Segment, scripted_wrench
+from sim.devices.sri_faults import IntactFrames, SriFaults, SriLedger, Wrench6, _Segment, scripted_wrench
 
 __all__ = ["SriFaults", "SriLedger", "SriSimulator", "scripted_wrench"]
 
 MAX_RATE_HZ = 2000  # DEFAULT: the SRI demo asks 1500 and falls back to 1000; the real limit is unknown
-
-
-
-
-
-
-
-
 
 
 class SriSimulator:
@@ -95,7 +87,7 @@ class SriSimulator:
         self.commands: list[str] = []  # every command line received, in order
         self._offsets = [0.0] * 6
         self._history: deque[Wrench6] = deque(maxlen=16)
-        self._intact: dict[int, Frame] = {}
+        self._intact: dict[int, bytes] = {}  # index -> the frame's 24 data bytes (see IntactFrames)
         self._damaged: set[int] = set()
         self._unsent: set[int] = set()
         self._lock = threading.Lock()
@@ -162,7 +154,9 @@ class SriSimulator:
     def ledger(self) -> SriLedger:
         """A snapshot of which package indices were sent intact, damaged, or not at all."""
         with self._lock:
-            return SriLedger(dict(self._intact), frozenset(self._damaged), frozenset(self._unsent))
+            return SriLedger(
+                IntactFrames(dict(self._intact)), frozenset(self._damaged), frozenset(self._unsent)
+            )
 
     @property
     def next_index(self) -> int:
@@ -310,7 +304,7 @@ class SriSimulator:
             return
         with self._lock:
             if sent and seg.intact and seg.frame is not None:
-                self._intact[seg.index] = seg.frame
+                self._intact[seg.index] = seg.frame.payload()
             elif seg.written or (sent and not seg.intact):
                 self._damaged.add(seg.index)
             else:

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
-from drivers.sri.codec import Frame
+from drivers.sri.codec import PACKAGE_MODULUS, Frame
 
 Wrench6 = tuple[float, float, float, float, float, float]
 
-__all__ = ["Wrench6", "SriFaults", "SriLedger", "scripted_wrench"]
+__all__ = ["IntactFrames", "Wrench6", "SriFaults", "SriLedger", "scripted_wrench"]
 
 
 def scripted_wrench(t_s: float) -> Wrench6:
@@ -57,6 +58,34 @@ class SriFaults:
         object.__setattr__(self, "mute", frozenset(m.upper() for m in self.mute))
 
 
+class IntactFrames(Mapping[int, Frame]):
+    """Frames by unwrapped package index, kept as their 24 data bytes and decoded when looked up.
+
+    A box streams 360,000 frames an hour; kept as :class:`Frame` objects (each a tracked object with
+    two tuples) they made every full garbage collection of the simulators' process walk them all,
+    90 ms at 9 minutes on a 2-core machine, with replies late by as much. Bytes are not tracked.
+
+    >>> frames = IntactFrames({65537: Frame(package=1, force_n=(1.0, 2.0, 3.0), torque_nm=(0.5, 0.25, 0.0)).payload()})
+    >>> frames[65537]
+    Frame(package=1, force_n=(1.0, 2.0, 3.0), torque_nm=(0.5, 0.25, 0.0))
+    """
+
+    def __init__(self, payloads: dict[int, bytes] | None = None) -> None:
+        self._payloads: dict[int, bytes] = payloads if payloads is not None else {}
+
+    def __getitem__(self, index: int) -> Frame:
+        return Frame.from_payload(index % PACKAGE_MODULUS, self._payloads[index])
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._payloads)
+
+    def __len__(self) -> int:
+        return len(self._payloads)
+
+    def __contains__(self, index: object) -> bool:
+        return index in self._payloads
+
+
 @dataclass(frozen=True)
 class SriLedger:
     """What the box sent, by unwrapped package index (package number = index % 65536).
@@ -65,7 +94,7 @@ class SriLedger:
     or cut off; ``unsent``: sampled but never written (stall, vanished port, full buffer).
     """
 
-    intact: dict[int, Frame] = field(default_factory=dict)
+    intact: Mapping[int, Frame] = field(default_factory=IntactFrames)
     damaged: frozenset[int] = frozenset()
     unsent: frozenset[int] = frozenset()
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from drivers.heap import freeze_startup_heap
 from sim.devices.elfin import ElfinSimConfig, ElfinSimulator
 from sim.devices.regulator import RegulatorSim
 from sim.devices.sri import SriSimulator
@@ -53,9 +54,12 @@ class ProtocolSimBench:
         self.config = cfg = config or ProtocolSimBenchConfig()
         self.world = SimWorld(cfg.phantom, render=cfg.camera)
         self.ft_sim = SriSimulator(wrench_source=self._wrench, tcp=cfg.ft_tcp, noise_n=cfg.ft_noise_n)
-        self.arm_sim = ElfinSimulator(ElfinSimConfig(), flange_sink=self._flange, flange_source=self._tool_pose)
-        self.regulator_sim = RegulatorSim(cfg.regulator_profile, transport=cfg.regulator_transport,
-                                          pressure_sink=self._pressure)
+        self.arm_sim = ElfinSimulator(
+            ElfinSimConfig(), flange_sink=self._flange, flange_source=self._tool_pose
+        )
+        self.regulator_sim = RegulatorSim(
+            cfg.regulator_profile, transport=cfg.regulator_transport, pressure_sink=self._pressure
+        )
         self.camera = SimCamera(self.world, fps=cfg.fps) if cfg.camera else None
         self._started = False
 
@@ -78,6 +82,7 @@ class ProtocolSimBench:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ProtocolSimBench:
+        freeze_startup_heap()  # the simulators answer in real time: no 60-160 ms full collections
         self.world.start_paced()
         self.ft_sim.start()
         self.arm_sim.start()

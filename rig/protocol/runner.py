@@ -25,6 +25,7 @@ from typing import Any
 
 from drivers.base import NotConnectedError
 from drivers.clock import MONOTONIC
+from drivers.heap import freeze_startup_heap
 from rig.bench_config import BenchConfig, build_devices
 from rig.errors import UserError
 from rig.outputs import out_dir as out_dir_checked
@@ -189,6 +190,8 @@ class SessionRunner:
             self.rec.attach(dev)
         for role in ("ft", "arm", "regulator"):
             self.supervisor.watch(self.devices[role], role)
+        if not self.sim:  # real time from here: later full collections walk only the session's objects
+            freeze_startup_heap()
         failures: dict[str, BaseException] = {}
         for role, dev in self.devices.items():
             try:

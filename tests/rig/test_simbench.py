@@ -125,3 +125,17 @@ watchdog_s = 2.0
         )
         commands = [msg.command for *_, msg in decoded]
     assert "StartServo" in commands and commands.count("PushServoP") > 20  # the force loop streamed
+
+
+def test_the_simulators_and_a_real_time_session_leave_their_startup_heap_out_of_full_collections(tmp_path):
+    """A full collection holds the GIL while it walks every tracked object (60-160 ms for the simulators'
+    process on a 2-core machine, replies late by as much): what exists at start is frozen out of them."""
+    import gc
+
+    from rig.simbench import ProtocolSimBenchConfig
+    from sim.phantom import PhantomConfig
+
+    gc.unfreeze()
+    with ProtocolSimBench(ProtocolSimBenchConfig(phantom=PhantomConfig(cellcount=(4, 4, 1)))):
+        frozen, walked = gc.get_freeze_count(), len(gc.get_objects())
+    assert frozen > 20_000 and walked < frozen / 5, (frozen, walked)

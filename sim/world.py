@@ -19,6 +19,13 @@ from drivers.threads import join_started
 from sim.phantom import HOME_POSE, Phantom, PhantomConfig
 from sim.trajectory import TrapezoidalMove
 
+#: how far a paced world's sim time may fall behind CLOCK_MONOTONIC (s). On a host too slow for the
+#: physics (a 2-core machine with both cores busy: the test suite's real-time tests) the twins'
+#: samples, stamped with sim time, fell 1.5 s behind the clock and the recorder closed before
+#: the last ones were made; the supervisor's staleness checks look at host time, so 50 ms is well
+#: inside a real bench's 0.1 s.
+MAX_PACED_LAG_S = 0.05
+
 
 @dataclass
 class _Task:
@@ -61,6 +68,11 @@ class SimWorld:
         self.clock = SimClock(self)
         self._pacer: threading.Thread | None = None
         self._pacing = threading.Event()
+        #: paced mode: how far sim time may fall behind the clock before it jumps ahead (the phantom's
+        #: response then slows, but what the twins stamp stays the host's time); how much it skipped
+        self.max_lag_s = MAX_PACED_LAG_S
+        self.skipped_ns = 0
+        self.skips = 0
         self.phantom.set_flange_pose(HOME_POSE)
         self.step_hooks: list[Callable[[SimWorld], None]] = []
 
@@ -164,8 +176,16 @@ class SimWorld:
         self._pacer.start()
 
     def _pace(self) -> None:
+        max_lag_ns = round(self.max_lag_s * 1e9)
         while self._pacing.is_set():
             target = time.monotonic_ns()
+            behind = target - self.now_ns()
+            if behind > max_lag_ns:  # the host cannot keep up: sim time jumps to the clock, not drifts behind it
+                with self.lock:
+                    skip = (target - self.now_ns()) // self.dt_ns * self.dt_ns
+                    self.t0_ns += skip
+                    self.skipped_ns += skip
+                    self.skips += 1
             if self.now_ns() + self.dt_ns <= target:
                 self.step()
                 time.sleep(0)  # catching up: let threads waiting for the lock (the simulators) in

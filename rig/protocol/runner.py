@@ -399,6 +399,8 @@ class SessionRunner:
             "status": status, "trip": str(trip) if trip else "", "session_s": (end - self.t0_ns) / 1e9,
             "phases": json.dumps([asdict(ph) for ph in phases]),
             "pushes": json.dumps([asdict(pu) | {"mode": pu.mode.value} for pu in pushes]),
+            # a paced phantom too slow for this host jumps its time to the clock (sim.world.MAX_PACED_LAG_S)
+            "sim_time_skipped_s": f"{self.world.skipped_ns / 1e9:.3f}" if self.world is not None else "0",
         })  # fmt: skip
         self.result = SessionResult(
             path=self.path,

@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 import tomllib
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -136,6 +137,13 @@ def _rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return math.nan
+
+
+def _cpu_jiffies() -> tuple[int, int]:
+    """(stolen, total) CPU time since boot from /proc/stat: what the hypervisor took from this VM."""
+    with open("/proc/stat", encoding="ascii") as f:
+        v = [int(x) for x in f.readline().split()[1:9]]
+    return v[7], sum(v)
 
 
 BENCH_TOML = """
@@ -271,17 +279,19 @@ def _outage(times: list[int], lo: int, hi: int) -> tuple[float, int | None]:
     return best, (end if best > 2.5 * period else None)
 
 
-def _match(sent: list[int], got: list[int], *, within_ns: int) -> list[int]:
-    """Times in ``sent`` with no ``got`` time in [t, t + within_ns] left to pair with (both sorted)."""
-    lost, j = [], 0
+def _match(sent: list[int], got: list[int], *, within_ns: int) -> tuple[list[int], list[int]]:
+    """Times in ``sent`` with no ``got`` time in [t, t + within_ns] left to pair with (both sorted), and
+    the ``got`` times left unpaired."""
+    lost, unpaired, j = [], [], 0
     for t in sent:
         while j < len(got) and got[j] < t:
+            unpaired.append(got[j])
             j += 1
         if j < len(got) and got[j] - t <= within_ns:
             j += 1
         else:
             lost.append(t)
-    return lost
+    return lost, unpaired + got[j:]
 
 
 def _in_windows(t: int, windows: list[tuple[int, int]]) -> bool:
@@ -339,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.monotonic_ns()
     deadline = t_start + round(args.minutes * 60e9)
     rss: list[tuple[float, float]] = [(0.0, _rss_mb())]
+    stolen: list[tuple[float, float]] = []  # (t_min, % of CPU time stolen over the sample period before)
     queue_high = {"recorder": 0}
     faults: list[FaultRecord] = []
     sessions: list[SessionLog] = []
@@ -350,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def sampler() -> None:
         next_rss = time.monotonic() + args.sample_s
+        last_cpu = _cpu_jiffies()
         while not done.wait(0.05):
             runner = current.get("runner")
             rec = getattr(runner, "rec", None)
@@ -359,6 +371,9 @@ def main(argv: list[str] | None = None) -> int:
                 next_rss += args.sample_s
                 t_min = (time.monotonic_ns() - t_start) / 60e9
                 rss.append((t_min, _rss_mb()))
+                cpu = _cpu_jiffies()
+                stolen.append((t_min, 100.0 * (cpu[0] - last_cpu[0]) / max(1, cpu[1] - last_cpu[1])))
+                last_cpu = cpu
                 if len(rss) % 10 == 0:
                     load = " ".join(f"{x:.1f}" for x in os.getloadavg())
                     _print(
@@ -437,13 +452,14 @@ def main(argv: list[str] | None = None) -> int:
         conn.send(("stop",))
         conn.recv()
     child.join(10)
-    report(args, rss, queue_high, faults, sessions, ledger, gc_pauses.pauses)
+    report(args, rss, queue_high, faults, sessions, ledger, gc_pauses.pauses, stolen, deadline)
     return 0
 
 
 def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int], faults: list[FaultRecord],
            sessions: list[SessionLog], ledger: dict[str, Any],
-           gc_bench: list[tuple[int, int, float]]) -> None:  # fmt: skip
+           gc_bench: list[tuple[int, int, float]], stolen: list[tuple[float, float]],
+           deadline_ns: int) -> None:  # fmt: skip
     """Read the files back and print the soak's figures."""
     _print("\n== resident memory (bench process) ==")
     for t_min, mb in rss[:: max(1, len(rss) // 20)] + [rss[-1]]:
@@ -466,7 +482,7 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     ft_intact = ledger["ft_intact"]
     sent_tot = {"ft": 0, "arm": 0, "regulator": 0}
     got_tot = dict(sent_tot)
-    lost_in, lost_out = dict(sent_tot), dict(sent_tot)
+    lost_in, lost_out, missing_out = dict(sent_tot), dict(sent_tot), dict(sent_tot)
     lost_out_at: dict[str, list[float]] = {k: [] for k in sent_tot}  # soak minutes, for the report
     lost_out_mono: dict[str, list[int]] = {k: [] for k in sent_tot}  # host monotonic ns, against GC pauses
     t_first = sessions[0].t_open_ns if sessions else 0
@@ -513,31 +529,43 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
             got_t = data[topic][0]
             if not got_t:
                 continue
-            sent = [t + off for t in sim_times if got_t[0] - 200_000_000 <= t + off <= got_t[-1]]
-            lost = _match(sent, got_t, within_ns=100_000_000)
+            # up to the soak's end: a reply in flight as the session is aborted and closed is not a loss
+            last = min(got_t[-1], deadline_ns + off)
+            sent = [t + off for t in sim_times if got_t[0] - 200_000_000 <= t + off <= last]
+            lost, unpaired = _match(sent, got_t, within_ns=100_000_000)
+            missing = set(_match(lost, unpaired, within_ns=2_000_000_000)[0])  # not even 2 s late
             sent_tot[name] += len(sent)
-            got_tot[name] += len(got_t)
+            got_tot[name] += bisect.bisect_right(got_t, last)
             for t in lost:
                 inside = _in_windows(t, windows)
                 (lost_in if inside else lost_out)[name] += 1
+                if not inside and t in missing:
+                    missing_out[name] += 1
                 if not inside:
                     lost_out_at[name].append((t - off - t_first) / 60e9)
                     lost_out_mono[name].append(t - off)
         cmds = data["/arm/command"][0]
         _print(f"\n  {s.path.name}: {s.status} {s.trip}; /arm/command {len(cmds)} messages")
     _print("\n== messages: sent by the simulator vs in the file ==")
-    _print(f"  {'stream':<12}{'sent':>10}{'in file':>10}{'lost in fault windows':>24}{'lost outside':>14}")
+    _print(
+        "  (a reply is lost when the file logs none within 100 ms of its send; 'of them missing': none within 2 s)"
+    )
+    _print(f"  {'stream':<12}{'sent':>10}{'in file':>10}{'lost in fault windows':>24}{'lost outside':>14}"
+           f"{'of them missing':>17}")  # fmt: skip
     for name, label in (("ft", "SRI frames"), ("arm", "Elfin poses"), ("regulator", "Modbus reads")):
-        _print(f"  {label:<12}{sent_tot[name]:>10}{got_tot[name]:>10}{lost_in[name]:>24}{lost_out[name]:>14}")
+        missing = "-" if name == "ft" else str(missing_out[name])  # F/T frames are matched by package number
+        _print(f"  {label:<12}{sent_tot[name]:>10}{got_tot[name]:>10}{lost_in[name]:>24}{lost_out[name]:>14}"
+               f"{missing:>17}")  # fmt: skip
     _print(
         f"  SRI ledger: {ledger['ft_damaged']} frames damaged on purpose, {ledger['ft_unsent']} unsent (stalls)"
     )
     for name, at in lost_out_at.items():
         if at:
-            _print(
-                f"  {name} lost outside the fault windows at (min): " + ", ".join(f"{t:.2f}" for t in at[:20])
-            )
+            per_min = Counter(int(t) for t in at)  # every one, by the soak minute it fell in
+            _print(f"  {name} lost outside the fault windows, by minute (min: count): "
+                   + ", ".join(f"{m}: {n}" for m, n in sorted(per_min.items())))  # fmt: skip
     _print_gc(gc_bench, ledger.get("gc", []), lost_out_mono, t_first)
+    _print_stolen(stolen, lost_out_at, args.sample_s)
     _print("\n== faults ==")
     _print(f"  {'t_min':>6}  {'fault':<22}{'lasts_s':>8}{'outage_s':>10}{'recovery_s':>12}")
     t0 = sessions[0].t_open_ns if sessions else 0
@@ -570,6 +598,23 @@ def _print_gc(gc_bench: list[tuple[int, int, float]], gc_sims: list[tuple[int, i
         by_sims = sum(near(gc_sims, t, before_ns=50_000_000, after_ns=250_000_000) for t in ts)
         _print(f"  {name}: of {len(ts)} lost outside the fault windows, {by_bench} lie beside a bench collection "
                f"and {by_sims} beside a simulators' one (a pause from 50 ms before to 250 ms after)")  # fmt: skip
+
+
+def _print_stolen(
+    stolen: list[tuple[float, float]], lost_out_at: dict[str, list[float]], sample_s: float
+) -> None:
+    """CPU time the hypervisor took from this VM, over the run and around each loss outside the fault windows."""
+    if not stolen:
+        return
+    values = sorted(v for _t, v in stolen)
+    _print(f"\n== CPU stolen by the hypervisor (per {sample_s:g} s sample) ==")
+    _print(f"  median {values[len(values) // 2]:.1f} %, max {values[-1]:.1f} %; samples over 20 %: "
+           + ", ".join(f"{t:.1f} min {v:.0f} %" for t, v in stolen if v > 20.0))  # fmt: skip
+    for name, at in lost_out_at.items():
+        if at:  # the sample whose period holds the loss
+            near = [next((v for t, v in stolen if t >= m), math.nan) for m in at]
+            _print(f"  {name}: stolen in the periods of its losses outside the fault windows: "
+                   + ", ".join(f"{v:.0f} %" for v in near[:20]))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,16 +1,15 @@
 """Keep Python's full garbage collections short in a process that serves or reads devices in real time.
 
 A full (generation-2) collection walks every tracked object while it holds the GIL, so every thread
-of the process waits: on this project's 2-core CI machine the ~66,000 objects that the imports and
-the protocol simulators leave behind take 60-160 ms a collection, 6 to 16 control periods at
-100 Hz. In the one-hour soak the simulators' process collected a few times an hour and each time
-replies went out more than 100 ms late. :func:`freeze_startup_heap` collects once and moves what
-survives (modules, classes, the long-lived device objects) to the permanent generation, so later
-collections walk only what the session allocates since.
+of the process waits: on a 2-core VM the ~66,000 objects that the imports and the protocol
+simulators leave behind took 63-78 ms a collection, 6 to 8 control periods at 100 Hz, and in the
+one-hour soak the replies the simulators served during one went out more than 100 ms late.
+:func:`freeze_startup_heap` collects once and moves what survives (modules, classes, the long-lived
+device objects) to the permanent generation, so later collections walk only what was allocated since.
 
 >>> import gc
->>> n = freeze_startup_heap()
->>> gc.get_freeze_count() >= n > 0
+>>> gc.unfreeze()  # from a clean state: nothing frozen yet
+>>> freeze_startup_heap() > 1000 < gc.get_freeze_count()
 True
 """
 

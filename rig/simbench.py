@@ -82,7 +82,7 @@ class ProtocolSimBench:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ProtocolSimBench:
-        freeze_startup_heap()  # the simulators answer in real time: no 60-160 ms full collections
+        freeze_startup_heap()  # the simulators answer in real time: their startup heap took 63-78 ms a full collection
         self.world.start_paced()
         self.ft_sim.start()
         self.arm_sim.start()

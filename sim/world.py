@@ -179,10 +179,11 @@ class SimWorld:
         max_lag_ns = round(self.max_lag_s * 1e9)
         while self._pacing.is_set():
             target = time.monotonic_ns()
-            behind = target - self.now_ns()
-            if behind > max_lag_ns:  # the host cannot keep up: sim time jumps to the clock, not drifts behind it
+            behind = target - self.now_ns()  # only this thread steps, so it holds until the jump
+            # the host cannot keep up: sim time jumps to the clock rather than drift behind it
+            if behind > max_lag_ns:
                 with self.lock:
-                    skip = (target - self.now_ns()) // self.dt_ns * self.dt_ns
+                    skip = behind // self.dt_ns * self.dt_ns
                     self.t0_ns += skip
                     self.skipped_ns += skip
                     self.skips += 1

@@ -34,10 +34,6 @@ class GcPauses:
         gc.callbacks.append(self._hook)
         return self
 
-    def remove(self) -> None:
-        if self._hook in gc.callbacks:
-            gc.callbacks.remove(self._hook)
-
 
 def near(pauses: list[tuple[int, int, float]], t_ns: int, *, before_ns: int, after_ns: int) -> bool:
     """Whether a pause overlaps [t - before, t + after] (monotonic ns)."""

@@ -2,8 +2,8 @@
 
 A full (generation-2) collection walks every tracked object while it holds the GIL, so every thread
 of the process waits: on a 2-core VM the ~66,000 objects that the imports and the protocol
-simulators leave behind took 63-78 ms a collection, 6 to 8 control periods at 100 Hz, and in the
-one-hour soak the replies the simulators served during one went out more than 100 ms late.
+simulators leave behind took 63-78 ms a collection, 6 to 8 control periods at 100 Hz, and in a
+12-minute soak the replies the simulators served during one went out more than 100 ms late.
 :func:`freeze_startup_heap` collects once and moves what survives (modules, classes, the long-lived
 device objects) to the permanent generation, so later collections walk only what was allocated since.
 

@@ -400,7 +400,7 @@ class SessionRunner:
             "phases": json.dumps([asdict(ph) for ph in phases]),
             "pushes": json.dumps([asdict(pu) | {"mode": pu.mode.value} for pu in pushes]),
             # a paced phantom too slow for this host jumps its time to the clock (sim.world.MAX_PACED_LAG_S)
-            "sim_time_skipped_s": f"{self.world.skipped_ns / 1e9:.3f}" if self.world is not None else "0",
+            "sim_time_skipped_s": f"{(self.world.skipped_ns if self.world is not None else 0) / 1e9:.3f}",
         })  # fmt: skip
         self.result = SessionResult(
             path=self.path,

@@ -55,7 +55,9 @@ class FrameDecoder:
     Both rules demand the next header at the frame's end, which rejects frames shifted by a lost or
     duplicated byte; both demand package continuity between two adjacent valid frames, which rejects
     a damaged package number. :meth:`flush` (end of stream, stall) also releases a last frame backed
-    by its predecessor.
+    by its predecessor, and so does the stream's end that the box was told of: with ``ending`` set
+    (after ``AT+GSD=STOP``, whose ASCII reply follows the last frame) such a frame followed by
+    anything but a header is released, not dropped.
 
     What still gets through: two adjacent frames whose package numbers are damaged consistently, and,
     in SUM mode only, a frame damaged in two bytes (or losing one byte and gaining a stray one) whose
@@ -90,6 +92,7 @@ class FrameDecoder:
         self.duplicates = 0
         self.internal_errors = 0
         self.last_package: int | None = None
+        self.ending = False
         self.reset()
 
     def reset(self) -> None:
@@ -167,11 +170,11 @@ class FrameDecoder:
                 tail = avail_end - pend.end
                 if tail < 4:
                     if tail and not head4.startswith(bytes(buf[e : e + tail])):
-                        self._drop(pend)
+                        self._end_or_drop(pend, out)
                         continue
                     break
                 if buf[e : e + 4] != head4:
-                    self._drop(pend)
+                    self._end_or_drop(pend, out)
                     continue
                 if pend.backed:
                     self._emit(pend, out)
@@ -248,6 +251,15 @@ class FrameDecoder:
         self.last_package = package
         self.frames += 1
         out.append(Received(cand.frame, self._time_of(cand.end)))
+
+    def _end_or_drop(self, cand: _Candidate, out: list[Received]) -> None:
+        """No header after ``cand``: the stream's last frame when it is ``ending`` and ``cand`` is backed."""
+        if self.ending and cand.backed:
+            self._emit(cand, out)
+            self._pend = None
+            self._pos = cand.end
+        else:
+            self._drop(cand)
 
     def _drop(self, cand: _Candidate) -> None:
         self.unconfirmed += 1

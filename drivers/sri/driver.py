@@ -50,15 +50,6 @@ from drivers.transport import Transport, open_transport
 __all__ = ["SriAckTimeoutError", "SriCommandError", "SriConfig", "SriFtSensor", "SriReplyError"]
 
 
-
-
-
-
-
-
-
-
-
 class SriFtSensor(ForceTorqueSensor):
     """An SRI M3815A1 sensor on an M8128 box: ``connect → configure → start → stop → close``.
 
@@ -79,6 +70,8 @@ class SriFtSensor(ForceTorqueSensor):
         self._decoder = FrameDecoder(config.check)
         self._thread: threading.Thread | None = None
         self._halt = threading.Event()
+        self._draining = threading.Event()  # stop() asked the box to stop: the quiet line is no stall
+        self._stop_replied = threading.Event()  # ... and a reply line (CR LF) has come after it
         self._stats = dict.fromkeys(("frames", "gaps", "lost", "reconnects", "link_losses", "renumbers"), 0)
         self._last_u: int | None = None  # unwrapped package number of the last sample
         self._last_t_ns = 0
@@ -169,18 +162,49 @@ class SriFtSensor(ForceTorqueSensor):
         self.status = DeviceStatus.RUNNING
 
     def stop(self) -> None:
-        """Stop the acquisition thread and the box's stream; safe when not running."""
+        """Stop the box's stream, keep the frames still on the line, then the acquisition thread; safe when not running.
+
+        The thread reads on until the line is quiet (``stop_drain_s``), so frames the box sent before
+        it took ``AT+GSD=STOP`` are delivered, not flushed with the input (a tare mid-session lost one).
+        """
+        told = False  # the box told to stop already
         if self._thread is not None:
+            if self.status is DeviceStatus.RUNNING and self._transport is not None and self.link_up:
+                told = True
+                self._stop_replied.clear()
+                self._draining.set()
+                self._decoder.ending = True  # the reply line after the last frame ends the stream
+                self._send_stop()
+                self._wait_quiet()
             self._halt.set()
             join_started(self._thread, 10 * self.config.ack_timeout_s + 5)
             self._thread = None
+            self._draining.clear()
+            for rec in self._decoder.flush_timed():  # a last frame that no reply line followed yet
+                self._deliver(rec)
+            self._decoder.ending = False
         if self.status is DeviceStatus.RUNNING:
             self.status = DeviceStatus.CONFIGURED
-            if self._transport is not None and self.link_up:
-                try:
-                    self._transport.write(Command(name="GSD", params="STOP").encode())
-                except DriverError:
-                    pass
+            if not told:
+                self._send_stop()
+
+    def _send_stop(self) -> None:
+        if self._transport is not None and self.link_up:
+            try:
+                self._transport.write(Command(name="GSD", params="STOP").encode())
+            except DriverError:
+                pass
+
+    def _wait_quiet(self) -> None:
+        """Until the reply line after the stop has come and no frame for ``stop_drain_s``; without a reply
+        line, no frame for 4 × ``stop_drain_s``; at most ``ack_timeout_s``."""
+        drain_ns = round(self.config.stop_drain_s * 1e9)
+        deadline = time.monotonic() + self.config.ack_timeout_s
+        while time.monotonic() < deadline and self._thread is not None and self._thread.is_alive():
+            quiet_ns = self._clock.now_ns() - self._last_frame_ns
+            if quiet_ns >= (drain_ns if self._stop_replied.is_set() else 4 * drain_ns):
+                return
+            time.sleep(0.005)
 
     def close(self) -> None:
         """Stop and release the port; safe to call more than once."""
@@ -254,6 +278,7 @@ class SriFtSensor(ForceTorqueSensor):
         cfg = self.config
         poll_s = min(0.05, cfg.stall_timeout_s / 4)
         stall_ns = int(cfg.stall_timeout_s * 1e9)
+        tail = b""  # the last byte read, so a reply's CR LF split between reads is still seen
         while not self._halt.is_set():
             try:
                 data = self._link().read_some(4096, poll_s)
@@ -265,10 +290,13 @@ class SriFtSensor(ForceTorqueSensor):
             if data:
                 for rec in self._decoder.feed_timed(data, now):
                     self._deliver(rec)
+                if self._draining.is_set() and b"\r\n" in tail + data:
+                    self._stop_replied.set()
+                tail = data[-1:]
             if now - self._last_frame_ns > stall_ns:
                 for rec in self._decoder.flush_timed():
                     self._deliver(rec)
-                if now - self._last_frame_ns > stall_ns and not self._recover(
+                if now - self._last_frame_ns > stall_ns and not self._draining.is_set() and not self._recover(
                     f"stalled: no valid frame for {cfg.stall_timeout_s} s"
                 ):
                     return

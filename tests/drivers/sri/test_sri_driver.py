@@ -183,6 +183,28 @@ def test_stream_over_tcp_loses_nothing() -> None:
         stream_and_check(sim, sim.port_path, 1.0)
 
 
+def test_a_tare_mid_stream_keeps_every_frame_the_box_sent_before_it_stopped(tmp_path: Path) -> None:
+    """stop() reads on until the line is quiet: the frames in flight when ``AT+GSD=STOP`` went out are samples,
+    not input flushed by the tare's handshake."""
+    rate = 1000
+    with SriSimulator(link_path=tmp_path / "ttySRI") as sim:
+        ft = SriFtSensor(config(sim.port_path, rate_hz=rate, stall_timeout_s=2.0, ack_timeout_s=2.0))
+        got = Collector(ft)
+        with ft:
+            for _ in range(3):  # as a session's tare does: stop, tare, start again
+                ft.start()
+                n = len(got.samples)
+                got.wait_for(lambda n=n: len(got.samples) > n + 200)
+                ft.stop()
+                ft.tare()
+        ledger = sim.ledger()
+    us = [unwrapped(s, rate) for s in got.samples]
+    sent = [i for i in ledger.intact if us[0] <= i <= us[-1]]
+    assert len(sent) > 600 and sim.commands.count("AT+ADJZF=1;1;1;1;1;1") == 3
+    assert us == sorted(sent), f"{len(set(sent) - set(us))} frames sent intact were never delivered"
+    assert ft.counters["lost"] == 0
+
+
 @pytest.mark.parametrize("check", list(CheckMode))
 def test_faults_every_lost_frame_is_counted_and_the_stream_recovers(tmp_path: Path, check: CheckMode) -> None:
     rate = 1000

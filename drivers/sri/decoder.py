@@ -23,6 +23,7 @@ from drivers.sri.codec import HEADER, PACKAGE_MODULUS, CheckMode, Frame
 
 __all__ = ["FrameDecoder", "Received"]
 
+_REPLY = b"ACK+"  # how the box's reply lines begin: after AT+GSD=STOP, right after the last frame
 _CRC = struct.Struct("<I")  # the CRC32 check value as Frame lays it out (little-endian uint32)
 
 
@@ -56,8 +57,8 @@ class FrameDecoder:
     duplicated byte; both demand package continuity between two adjacent valid frames, which rejects
     a damaged package number. :meth:`flush` (end of stream, stall) also releases a last frame backed
     by its predecessor, and so does the stream's end that the box was told of: with ``ending`` set
-    (after ``AT+GSD=STOP``, whose ASCII reply follows the last frame) such a frame followed by
-    anything but a header is released, not dropped.
+    (after ``AT+GSD=STOP``, whose ``ACK+`` reply line follows the last frame) such a frame followed
+    right away by ``ACK+`` is released, not dropped.
 
     What still gets through: two adjacent frames whose package numbers are damaged consistently, and,
     in SUM mode only, a frame damaged in two bytes (or losing one byte and gaining a stray one) whose
@@ -169,12 +170,13 @@ class FrameDecoder:
                 e = pend.end - base
                 tail = avail_end - pend.end
                 if tail < 4:
-                    if tail and not head4.startswith(bytes(buf[e : e + tail])):
-                        self._end_or_drop(pend, out)
+                    after = bytes(buf[e : e + tail])
+                    if tail and not head4.startswith(after) and not (self.ending and _REPLY.startswith(after)):
+                        self._drop(pend)
                         continue
                     break
                 if buf[e : e + 4] != head4:
-                    self._end_or_drop(pend, out)
+                    self._end_or_drop(pend, bytes(buf[e : e + 4]), out)
                     continue
                 if pend.backed:
                     self._emit(pend, out)
@@ -252,9 +254,10 @@ class FrameDecoder:
         self.frames += 1
         out.append(Received(cand.frame, self._time_of(cand.end)))
 
-    def _end_or_drop(self, cand: _Candidate, out: list[Received]) -> None:
-        """No header after ``cand``: the stream's last frame when it is ``ending`` and ``cand`` is backed."""
-        if self.ending and cand.backed:
+    def _end_or_drop(self, cand: _Candidate, after: bytes, out: list[Received]) -> None:
+        """No header after ``cand``: the stream's last frame when it is ``ending``, ``cand`` is backed and
+        the stop's reply line follows it."""
+        if self.ending and cand.backed and after == _REPLY:
             self._emit(cand, out)
             self._pend = None
             self._pos = cand.end

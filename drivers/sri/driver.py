@@ -47,6 +47,9 @@ from drivers.sri.decoder import FrameDecoder, Received
 from drivers.threads import join_started
 from drivers.transport import Transport, open_transport
 
+#: How the box's reply to ``AT+GSD=STOP`` begins (its ``ACK+`` line; the rest is not documented).
+STOP_REPLY = b"ACK+GSD"
+
 __all__ = ["SriAckTimeoutError", "SriCommandError", "SriConfig", "SriFtSensor", "SriReplyError"]
 
 
@@ -55,7 +58,8 @@ class SriFtSensor(ForceTorqueSensor):
 
     ``counters`` (frames, bad frames, gaps, lost, reconnects, ...) go into the session metadata.
     Subscribers receive :class:`WrenchSample` and :class:`DeviceEvent` (``gap``, ``link_lost``,
-    ``reconnect``, ``renumber``, ``error``) on the acquisition thread.
+    ``reconnect``, ``renumber``, ``error``) on the acquisition thread (a stream's last frame may come on
+    the thread that calls :meth:`stop`).
 
     :param config: link and acquisition settings.
     :param name: role on the bench, used in topic names.
@@ -71,7 +75,8 @@ class SriFtSensor(ForceTorqueSensor):
         self._thread: threading.Thread | None = None
         self._halt = threading.Event()
         self._draining = threading.Event()  # stop() asked the box to stop: the quiet line is no stall
-        self._stop_replied = threading.Event()  # ... and a reply line (CR LF) has come after it
+        self._stop_replied = threading.Event()  # ... and its reply line has been read
+        self._last_byte_ns = 0
         self._stats = dict.fromkeys(("frames", "gaps", "lost", "reconnects", "link_losses", "renumbers"), 0)
         self._last_u: int | None = None  # unwrapped package number of the last sample
         self._last_t_ns = 0
@@ -154,8 +159,10 @@ class SriFtSensor(ForceTorqueSensor):
         self._require(DeviceStatus.CONFIGURED)
         link = self._link()
         self._decoder.reset()
+        self._decoder.ending = False
+        self._draining.clear()
         link.write(Command(name="GSD").encode())
-        self._last_frame_ns = self._clock.now_ns()
+        self._last_frame_ns = self._last_byte_ns = self._clock.now_ns()
         self._halt.clear()
         self._thread = threading.Thread(target=self._acquire, name=f"sri:{self.name}", daemon=True)
         self._thread.start()
@@ -164,45 +171,55 @@ class SriFtSensor(ForceTorqueSensor):
     def stop(self) -> None:
         """Stop the box's stream, keep the frames still on the line, then the acquisition thread; safe when not running.
 
-        The thread reads on until the line is quiet (``stop_drain_s``), so frames the box sent before
-        it took ``AT+GSD=STOP`` are delivered, not flushed with the input (a tare mid-session lost one).
+        The thread reads on until the box's ``ACK+GSD`` reply line (or a quiet line, ``4 × stop_drain_s``),
+        so frames sent before the box took ``AT+GSD=STOP`` are delivered, not flushed with the input by the
+        next handshake (a tare mid-session lost one or more). A last frame no header or reply line has
+        followed yet is delivered on the caller's thread.
         """
         told = False  # the box told to stop already
         if self._thread is not None:
-            if self.status is DeviceStatus.RUNNING and self._transport is not None and self.link_up:
-                told = True
-                self._stop_replied.clear()
-                self._draining.set()
-                self._decoder.ending = True  # the reply line after the last frame ends the stream
-                self._send_stop()
-                self._wait_quiet()
-            self._halt.set()
-            join_started(self._thread, 10 * self.config.ack_timeout_s + 5)
-            self._thread = None
-            self._draining.clear()
-            for rec in self._decoder.flush_timed():  # a last frame that no reply line followed yet
-                self._deliver(rec)
-            self._decoder.ending = False
+            try:
+                if self.status is DeviceStatus.RUNNING and self._transport is not None and self.link_up:
+                    told = True
+                    self._stop_replied.clear()
+                    self._draining.set()
+                    self._decoder.ending = True  # the reply line after the last frame ends the stream
+                    self._send_stop()
+                    self._wait_for_reply()
+            finally:
+                self._halt.set()
+                halted = join_started(self._thread, 10 * self.config.ack_timeout_s + 5)
+                self._thread = None
+                self._draining.clear()
+            try:
+                if halted:  # else the thread still owns the decoder
+                    for rec in self._decoder.flush_timed():
+                        self._deliver(rec)
+            except Exception as exc:  # noqa: BLE001 - a subscriber's error, reported as the thread would
+                self.last_error = exc
+                self._event("error", f"delivering the last frame: {type(exc).__name__}: {exc}")
+            finally:
+                self._decoder.ending = False
         if self.status is DeviceStatus.RUNNING:
             self.status = DeviceStatus.CONFIGURED
             if not told:
                 self._send_stop()
 
     def _send_stop(self) -> None:
-        if self._transport is not None and self.link_up:
+        link = self._transport  # the acquisition thread may drop it (a vanished port) at any time
+        if link is not None and self.link_up:
             try:
-                self._transport.write(Command(name="GSD", params="STOP").encode())
+                link.write(Command(name="GSD", params="STOP").encode())
             except DriverError:
                 pass
 
-    def _wait_quiet(self) -> None:
-        """Until the reply line after the stop has come and no frame for ``stop_drain_s``; without a reply
-        line, no frame for 4 × ``stop_drain_s``; at most ``ack_timeout_s``."""
-        drain_ns = round(self.config.stop_drain_s * 1e9)
+    def _wait_for_reply(self) -> None:
+        """Until the acquisition thread has read the stop's reply line; without one, until no byte has come
+        for ``4 × stop_drain_s``; at most ``ack_timeout_s``."""
+        quiet_ns = round(4 * self.config.stop_drain_s * 1e9)
         deadline = time.monotonic() + self.config.ack_timeout_s
         while time.monotonic() < deadline and self._thread is not None and self._thread.is_alive():
-            quiet_ns = self._clock.now_ns() - self._last_frame_ns
-            if quiet_ns >= (drain_ns if self._stop_replied.is_set() else 4 * drain_ns):
+            if self._stop_replied.is_set() or self._clock.now_ns() - self._last_byte_ns >= quiet_ns:
                 return
             time.sleep(0.005)
 
@@ -278,21 +295,25 @@ class SriFtSensor(ForceTorqueSensor):
         cfg = self.config
         poll_s = min(0.05, cfg.stall_timeout_s / 4)
         stall_ns = int(cfg.stall_timeout_s * 1e9)
-        tail = b""  # the last byte read, so a reply's CR LF split between reads is still seen
+        tail = b""  # the last bytes read, so a reply split between reads is still seen
         while not self._halt.is_set():
             try:
                 data = self._link().read_some(4096, poll_s)
             except DeviceConnectionError as exc:
+                if self._draining.is_set():  # stopping anyway: no reconnect that would restart the stream
+                    self.link_up = False
+                    return
                 if not self._recover(f"port vanished ({exc})"):
                     return
                 continue
             now = self._clock.now_ns()
             if data:
+                self._last_byte_ns = now
                 for rec in self._decoder.feed_timed(data, now):
                     self._deliver(rec)
-                if self._draining.is_set() and b"\r\n" in tail + data:
+                if self._draining.is_set() and STOP_REPLY in tail + data:
                     self._stop_replied.set()
-                tail = data[-1:]
+                tail = data[-(len(STOP_REPLY) - 1) :]
             if now - self._last_frame_ns > stall_ns:
                 for rec in self._decoder.flush_timed():
                     self._deliver(rec)

@@ -194,17 +194,19 @@ def test_flush_releases_only_a_last_frame_backed_by_its_predecessor() -> None:
 def test_an_ending_stream_releases_its_last_backed_frame_at_the_reply_line_after_it() -> None:
     """After ``AT+GSD=STOP`` the box's reply line follows its last frame: with ``ending`` that frame is kept."""
     reply = b"ACK+GSD=STOP\r\n"
+    raw = stream([frame(1), frame(2), frame(3)])
     for ending, want in ((False, [1, 2]), (True, [1, 2, 3])):
         dec = FrameDecoder()
         dec.ending = ending
-        raw = stream([frame(1), frame(2), frame(3)])
         out = dec.feed(raw[:40]) + dec.feed(raw[40:]) + dec.feed(reply[:3]) + dec.feed(reply[3:])
         assert [f.package for f in out] == want
     dec = FrameDecoder()
-    dec.ending = True  # a lone frame, or one shifted by a lost byte, is still not released
+    dec.ending = True  # a lone frame is still not released, nor a backed one that anything else follows
     assert dec.feed(stream([frame(7)]) + reply) == []
-    raw = stream([frame(1), frame(2), frame(3)])
-    assert [f.package for f in dec.feed(raw[: 31 * 2 + 10] + raw[31 * 2 + 11 :] + reply)] == [1, 2]
+    assert [f.package for f in FrameDecoder().feed(raw + b"ACK+")] == [1, 2]
+    dec = FrameDecoder()
+    dec.ending = True
+    assert [f.package for f in dec.feed(raw + b"\x00CK+GSD" + reply)] == [1, 2] and dec.unconfirmed == 1
 
 
 def test_receive_time_is_the_feed_that_delivered_the_last_byte() -> None:

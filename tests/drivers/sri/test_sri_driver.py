@@ -188,7 +188,8 @@ def test_a_tare_mid_stream_keeps_every_frame_the_box_sent_before_it_stopped(tmp_
     not input flushed by the tare's handshake."""
     rate = 1000
     with SriSimulator(link_path=tmp_path / "ttySRI") as sim:
-        ft = SriFtSensor(config(sim.port_path, rate_hz=rate, stall_timeout_s=2.0, ack_timeout_s=2.0))
+        # a quiet line alone would end the wait only at the 2 s deadline: the box's reply line ends it
+        ft = SriFtSensor(config(sim.port_path, rate_hz=rate, stall_timeout_s=2.0, ack_timeout_s=2.0, stop_drain_s=0.5))
         got = Collector(ft)
         with ft:
             for _ in range(3):  # as a session's tare does: stop, tare, start again
@@ -199,9 +200,9 @@ def test_a_tare_mid_stream_keeps_every_frame_the_box_sent_before_it_stopped(tmp_
                 ft.tare()
         ledger = sim.ledger()
     us = [unwrapped(s, rate) for s in got.samples]
-    sent = [i for i in ledger.intact if us[0] <= i <= us[-1]]
+    sent = sorted(ledger.intact)  # the box streams only between a start and its stop
     assert len(sent) > 600 and sim.commands.count("AT+ADJZF=1;1;1;1;1;1") == 3
-    assert us == sorted(sent), f"{len(set(sent) - set(us))} frames sent intact were never delivered"
+    assert us == sent, f"{len(set(sent) - set(us))} frames sent intact were never delivered"
     assert ft.counters["lost"] == 0
 
 

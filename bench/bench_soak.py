@@ -34,7 +34,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from soak_report import FaultRecord, SessionLog, report, say
+from soak_report import RECORDS, FaultRecord, SessionLog, load_records, report, save_records, say
 
 # ---------------------------------------------------------------------------------------- the child
 
@@ -231,7 +231,12 @@ def main(argv: list[str] | None = None) -> int:
         "--sample-s", type=float, default=30.0, help="resident memory sample period (default 30 s)"
     )
     ap.add_argument("--out", type=Path, default=Path("soak_out"), help="where the session files go")
+    ap.add_argument("--report-from", type=Path, metavar="OUT",
+                    help="print the report of the soak run into OUT again (its soak_records.json), run nothing")  # fmt: skip
     args = ap.parse_args(argv)
+    if args.report_from is not None:
+        report(**load_records(args.report_from / RECORDS, args))
+        return 0
     args.out.mkdir(parents=True, exist_ok=True)
 
     from gc_pauses import GcPauses
@@ -359,7 +364,10 @@ def main(argv: list[str] | None = None) -> int:
         conn.send(("stop",))
         conn.recv()
     child.join(10)
-    report(args, rss, queue_high, faults, sessions, ledger, gc_pauses.pauses, stolen, deadline)
+    records = dict(rss=rss, queue_high=queue_high, faults=faults, sessions=sessions, ledger=ledger,
+                   gc_bench=gc_pauses.pauses, stolen=stolen, deadline_ns=deadline)  # fmt: skip
+    save_records(args.out / RECORDS, records)  # before the report: a report that fails can be re-run
+    report(args, **records)
     return 0
 
 

@@ -6,13 +6,15 @@ Split from ``bench_soak.py`` (which runs the soak); the times are host CLOCK_MON
 from __future__ import annotations
 
 import bisect
+import json
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 FAULT_STREAM = {"arm": "arm", "ft": "ft", "regulator": "pressure"}
+RECORDS = "soak_records.json"  # what the report reads besides the session files, kept beside them
 
 
 def say(*args: Any) -> None:
@@ -57,6 +59,23 @@ class SessionLog:
     utc_minus_mono_ns: int
     t_open_ns: int
     t_close_ns: int
+
+
+def save_records(path: Path, records: dict[str, Any]) -> None:
+    """The soak's records (the simulators' ledger, faults, sessions, samples) as JSON, for ``--report-from``."""
+    doc = {k: v for k, v in records.items() if k not in ("faults", "sessions")}
+    doc["faults"] = [asdict(f) for f in records["faults"]]
+    doc["sessions"] = [asdict(s) | {"path": str(s.path)} for s in records["sessions"]]
+    path.write_text(json.dumps(doc), encoding="utf-8")
+
+
+def load_records(path: Path, args: Any) -> dict[str, Any]:
+    """:func:`report`'s arguments from a file :func:`save_records` wrote."""
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    # a session file is found beside the records, wherever the folder has moved since
+    doc["sessions"] = [SessionLog(**(s | {"path": path.parent / Path(s["path"]).name})) for s in doc["sessions"]]
+    doc["faults"] = [FaultRecord(**f) for f in doc["faults"]]
+    return {"args": args, **doc}
 
 
 def _log_times(path: Path, topics: list[str]) -> dict[str, tuple[list[int], list[int]]]:
@@ -136,6 +155,7 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
     lost_in, lost_out, missing_out = dict(sent_tot), dict(sent_tot), dict(sent_tot)
     lost_out_at: dict[str, list[float]] = {k: [] for k in sent_tot}  # soak minutes, for the report
     lost_out_mono: dict[str, list[int]] = {k: [] for k in sent_tot}  # host monotonic ns, against GC pauses
+    missing_at: dict[str, list[str]] = {k: [] for k in sent_tot}  # each missing one outside, with its neighbours
     t_first = sessions[0].t_open_ns if sessions else 0
     for s in sessions:
         if not s.path.exists() or s.utc_minus_mono_ns == 0:
@@ -192,6 +212,14 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
                 (lost_in if inside else lost_out)[name] += 1
                 if not inside and t in missing:
                     missing_out[name] += 1
+                    k = bisect.bisect_left(got_t, t)  # the file's messages around it, and the simulator's sends
+                    before = (t - got_t[k - 1]) / 1e6 if k else math.nan
+                    after = (got_t[k] - t) / 1e6 if k < len(got_t) else math.nan
+                    i = bisect.bisect_left(sent, t)
+                    sends = ", ".join(f"{(x - t) / 1e6:+.0f}" for x in sent[max(0, i - 3) : i + 4])
+                    missing_at[name].append(f"{(t - off - t_first) / 60e9:.4f} min: the file's last message "
+                                            f"{before:.0f} ms before, next {after:.0f} ms after; "
+                                            f"the simulator's sends around it (ms): {sends}")  # fmt: skip
                 if not inside:
                     lost_out_at[name].append((t - off - t_first) / 60e9)
                     lost_out_mono[name].append(t - off)
@@ -215,6 +243,9 @@ def report(args: Any, rss: list[tuple[float, float]], queue_high: dict[str, int]
             per_min = Counter(int(t) for t in at)  # every one, by the soak minute it fell in
             say(f"  {name} lost outside the fault windows, by minute (min: count): "
                    + ", ".join(f"{m}: {n}" for m, n in sorted(per_min.items())))  # fmt: skip
+    for name, lines in missing_at.items():
+        for line in lines[:20]:
+            say(f"  {name} missing outside the fault windows at {line}")
     _print_gc(gc_bench, ledger.get("gc", []), lost_out_mono, t_first)
     _print_stolen(stolen, lost_out_at, args.sample_s)
     say("\n== faults ==")

@@ -23,6 +23,22 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def busy_cpu_s() -> float:
+    """CPU seconds this machine has spent busy since boot, all cores, all processes (/proc/stat; steal not
+    counted): its change over a run, over the run's wall time, is how many cores the run kept busy."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    user, nice, system, _idle, _iowait, irq, softirq = fields[:7]
+    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
+
+
+def timed(fn, *args, **kwargs) -> tuple[float, float]:  # noqa: ANN001 - any callable
+    """(wall s, cores kept busy on average) of ``fn(*args, **kwargs)``."""
+    c0, t0 = busy_cpu_s(), time.perf_counter()
+    fn(*args, **kwargs)
+    wall = time.perf_counter() - t0
+    return wall, (busy_cpu_s() - c0) / wall
+
+
 def noop(i: int) -> int:
     """The task of the overhead measurement."""
     return i
@@ -84,35 +100,36 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     if not a.skip_generation:
         shutil.rmtree(a.out, ignore_errors=True)
-        times = {}
+        times, cores = {}, {}
         for w in (1, a.workers):
-            t0 = time.perf_counter()
             exe = ExecutionConfig(workers=w, progress=False)
-            generate_dataset(a.out / f"w{w}", cfg, specs=plan, execution=exe, log=say)
-            times[w] = time.perf_counter() - t0
+            times[w], cores[w] = timed(generate_dataset, a.out / f"w{w}", cfg, specs=plan, execution=exe, log=say)
         docs = [
             result_view(json.loads((a.out / f"w{w}" / "manifest.json").read_text())) for w in (1, a.workers)
         ]
-        rows.append(("generation", times[1], times[a.workers], docs[0] == docs[1]))
-    times, tables = {}, {}
+        rows.append(("generation", times[1], times[a.workers], docs[0] == docs[1], cores[1], cores[a.workers]))
+    times, cores, tables = {}, {}, {}
     for w in (1, a.workers):
-        t0 = time.perf_counter()
-        evaluate_dataset(a.out / "w1", a.out / f"report_w{w}", config=EvaluateConfig(plots=False),
-                         execution=ExecutionConfig(workers=w, progress=False), log=say)  # fmt: skip
-        times[w] = time.perf_counter() - t0
+        times[w], cores[w] = timed(evaluate_dataset, a.out / "w1", a.out / f"report_w{w}",
+                                   config=EvaluateConfig(plots=False),
+                                   execution=ExecutionConfig(workers=w, progress=False), log=say)  # fmt: skip
         tables[w] = (a.out / f"report_w{w}" / "tables.json").read_bytes()
-    rows.append(("evaluation", times[1], times[a.workers], tables[1] == tables[a.workers]))
+    rows.append(("evaluation", times[1], times[a.workers], tables[1] == tables[a.workers], cores[1], cores[a.workers]))
     start, per, local = overhead(a.noop_tasks, a.workers)
 
     print(
         f"\n{a.size} dataset ({len(plan)} sessions), {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f} at the end)"
     )
-    print(f"{'step':<12}{'1 worker s':>12}{f'{a.workers} workers s':>14}{'speed-up':>10}  identical")
-    for name, t1, tn, same in rows:
-        print(f"{name:<12}{t1:>12.1f}{tn:>14.1f}{t1 / tn:>9.2f}x  {'yes' if same else 'NO'}")
+    print(f"{'step':<12}{'1 worker s':>12}{f'{a.workers} workers s':>14}{'speed-up':>10}  identical"
+          f"{'cores busy, 1 worker':>22}{f'{a.workers} workers':>11}{'ceiling':>9}")  # fmt: skip
+    for name, t1, tn, same, c1, cn in rows:
+        # the in-process run's native thread pools (OpenCV, OpenBLAS, llvmpipe) already keep c1 cores busy:
+        # os.cpu_count() / c1 is the most any number of single-threaded workers can gain on this machine
+        print(f"{name:<12}{t1:>12.1f}{tn:>14.1f}{t1 / tn:>9.2f}x  {'yes' if same else 'NO':<9}"
+              f"{c1:>22.2f}{cn:>11.2f}{(os.cpu_count() or 1) / c1:>8.2f}x")  # fmt: skip
     print(f"engine: {a.workers}-worker cluster starts in {start:.2f} s; a no-op task costs {per * 1e3:.2f} ms on it "
           f"vs {local * 1e6:.1f} µs in this process ({a.noop_tasks} tasks)")  # fmt: skip
-    goal = all(t1 / tn >= 1.8 for _, t1, tn, _ in rows)
+    goal = all(r[1] / r[2] >= 1.8 for r in rows)
     print(f"goal >= 1.8x on 2 cores: {'met' if goal else 'NOT met'}")
     return 0 if all(r[3] for r in rows) else 1
 

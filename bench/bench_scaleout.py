@@ -3,7 +3,8 @@
 Records the dataset with ``--workers 1`` (in this process, today's path) and ``--workers 2`` (a
 local Dask cluster of two processes), checks that the two manifests' result parts and every
 session's content hash are equal, then evaluates it both ways and checks the tables are identical.
-Prints wall times and the speed-up (goal >= 1.8x on 2 idle cores), and the engine's per-task cost:
+Prints wall times, the speed-up (goal >= 1.8x on 2 idle cores) and the cores each run kept busy (the
+in-process run's OpenCV and OpenBLAS threads set the ceiling: cores / cores busy), and the engine's per-task cost:
 scheduling no-op tasks on the 2-worker cluster against calling them in this process.
 
 Run:  .venv/bin/python bench/bench_scaleout.py --size paper --out scaleout     (≈ 12 + 6 min × 1.5)

@@ -22,6 +22,7 @@ from enum import Enum
 
 HEADER = b"\xaa\x55"
 PACKAGE_MODULUS = 1 << 16  # the package number is a uint16 and rolls 65535 → 0
+ACK_PREFIX = b"ACK+"  # how every reply line of the box begins
 CHANNELS = ("A01", "A02", "A03", "A04", "A05", "A06")
 MAX_WMA_TAPS = 16  # manual: "WMA:p1,...,pn, n < 17"
 
@@ -182,14 +183,14 @@ class AckScanner:
         self._buf += data
         acks: list[Ack] = []
         while True:
-            start = self._buf.find(b"ACK+")
+            start = self._buf.find(ACK_PREFIX)
             if start < 0:
-                keep = _partial_suffix(self._buf, b"ACK+")
+                keep = _partial_suffix(self._buf, ACK_PREFIX)
                 self._stray(len(self._buf) - keep)
                 break
             self._stray(start)
             end = self._buf.find(b"\r\n", 4)
-            again = self._buf.find(b"ACK+", 4)
+            again = self._buf.find(ACK_PREFIX, len(ACK_PREFIX))
             if again >= 0 and (end < 0 or again < end):
                 self._stray(again)  # a broken line followed by a new ACK+
                 continue

@@ -19,11 +19,10 @@ from collections import deque
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from drivers.sri.codec import HEADER, PACKAGE_MODULUS, CheckMode, Frame
+from drivers.sri.codec import ACK_PREFIX, HEADER, PACKAGE_MODULUS, CheckMode, Frame
 
 __all__ = ["FrameDecoder", "Received"]
 
-_REPLY = b"ACK+"  # how the box's reply lines begin: after AT+GSD=STOP, right after the last frame
 _CRC = struct.Struct("<I")  # the CRC32 check value as Frame lays it out (little-endian uint32)
 
 
@@ -171,7 +170,7 @@ class FrameDecoder:
                 tail = avail_end - pend.end
                 if tail < 4:
                     after = bytes(buf[e : e + tail])
-                    if tail and not head4.startswith(after) and not (self.ending and _REPLY.startswith(after)):
+                    if tail and not head4.startswith(after) and not (self.ending and ACK_PREFIX.startswith(after)):
                         self._drop(pend)
                         continue
                     break
@@ -257,7 +256,7 @@ class FrameDecoder:
     def _end_or_drop(self, cand: _Candidate, after: bytes, out: list[Received]) -> None:
         """No header after ``cand``: the stream's last frame when it is ``ending``, ``cand`` is backed and
         the stop's reply line follows it."""
-        if self.ending and cand.backed and after == _REPLY:
+        if self.ending and cand.backed and after == ACK_PREFIX:
             self._emit(cand, out)
             self._pend = None
             self._pos = cand.end

@@ -30,6 +30,7 @@ from drivers.base import (
 )
 from drivers.clock import MONOTONIC, Clock
 from drivers.sri.codec import (
+    ACK_PREFIX,
     PACKAGE_MODULUS,
     Ack,
     AckScanner,
@@ -48,7 +49,7 @@ from drivers.threads import join_started
 from drivers.transport import Transport, open_transport
 
 #: How the box's reply to ``AT+GSD=STOP`` begins (its ``ACK+`` line; the rest is not documented).
-STOP_REPLY = b"ACK+GSD"
+STOP_REPLY = ACK_PREFIX + b"GSD"
 
 __all__ = ["SriAckTimeoutError", "SriCommandError", "SriConfig", "SriFtSensor", "SriReplyError"]
 

@@ -184,8 +184,8 @@ def test_stream_over_tcp_loses_nothing() -> None:
 
 
 def test_a_tare_mid_stream_keeps_every_frame_the_box_sent_before_it_stopped(tmp_path: Path) -> None:
-    """stop() reads on until the line is quiet: the frames in flight when ``AT+GSD=STOP`` went out are samples,
-    not input flushed by the tare's handshake."""
+    """stop() reads on until the box's reply line: the frames in flight when ``AT+GSD=STOP`` went out are
+    samples, not input flushed by the tare's handshake."""
     rate = 1000
     with SriSimulator(link_path=tmp_path / "ttySRI") as sim:
         # a quiet line alone would end the wait only at the 2 s deadline: the box's reply line ends it

@@ -39,6 +39,7 @@ VARIANTS: dict[str, dict[str, bool]] = {
     "no specular mask": {"specular": False},
     "no tool painting": {"paint_tool": False},
     "no low-pass": {"lowpass_hz": None},
+    "cubic registration": {"register_interpolation": "cubic"},
     "all off": {"global_motion": False, "specular": False, "paint_tool": False, "lowpass_hz": None},
 }
 

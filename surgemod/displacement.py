@@ -128,7 +128,8 @@ class _Prepared:
                  robust: RobustConfig, depths: _DepthFrames | None):  # fmt: skip
         self.source, self.window, self.robust, self.depths = clip, window, robust, depths
         self.tool = tool_mask
-        self.stabiliser = Stabiliser(region, min_px=robust.min_reference_px, window=window) \
+        self.stabiliser = Stabiliser(region, min_px=robust.min_reference_px, window=window,
+                                     interpolation=robust.register_interpolation) \
             if robust.global_motion else None  # fmt: skip
         self.z_0 = None if depths is None or depths.reference is None else window.crop(depths.reference)
         self._side: dict[int, tuple[np.ndarray, tuple[float, float], np.ndarray | None]] = {}

@@ -351,7 +351,7 @@ def write_report(ev: Any, manifest: dict[str, Any]) -> dict[str, Path]:
                    "paint_tool": cfg.paint_tool, "flow": cfg.flow.method, "dis_preset": cfg.flow.dis_preset,
                    "flow_window_px": cfg.flow.window_margin_px, "fb_coarser": cfg.flow.fb_coarser,
                    "residual": cfg.residual, "signal_fraction": frac, "depth": cfg.depth,
-                   "depth_roi_scale": cfg.depth_roi_scale if cfg.depth else None},
+                   "depth_roi_scale": cfg.depth_roi_scale if cfg.depth else None, "robust": asdict(cfg.robust)},
         "std": "population (ddof = 0) across clips",
         "overall": overall,
         "environments": envs,

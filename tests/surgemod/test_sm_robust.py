@@ -195,3 +195,28 @@ def test_the_force_low_pass_keeps_a_poke_and_the_pump_and_cuts_white_noise() -> 
     assert np.array_equal(raw_u, force + noise)
     with pytest.raises(Exception, match="lowpass_hz"):
         RobustConfig(lowpass_hz=0.0)
+
+
+def test_the_registration_resamples_with_the_interpolation_asked_for_and_refuses_an_unknown_one() -> None:
+    import argparse
+
+    from surgemod.errors import ConfigError
+    from surgemod.robust import Stabiliser, add_robust_arguments, robust_from_args
+
+    region = np.zeros(HW, bool)
+    region[40:200, 60:260] = True
+    rest, moved = tissue(3), colour(shifted(speckle(3), 0.5, -0.25))  # the scene moved right and up
+    backs = {}
+    for name in ("linear", "cubic", "lanczos"):
+        stab = Stabiliser(region, interpolation=name)
+        stab(rest)
+        backs[name], shift = stab(moved)
+        assert shift == pytest.approx((0.5, -0.25), abs=0.02)
+    assert not np.array_equal(backs["linear"], backs["cubic"]) and not np.array_equal(backs["cubic"], backs["lanczos"])
+    assert RobustConfig().register_interpolation == "linear"
+    with pytest.raises(ConfigError, match="register_interpolation"):
+        RobustConfig(register_interpolation="nearest")  # type: ignore[arg-type]
+    p = argparse.ArgumentParser()
+    add_robust_arguments(p)
+    assert robust_from_args(p.parse_args(["--register-interpolation", "cubic"])).register_interpolation == "cubic"
+    assert robust_from_args(p.parse_args([])) == RobustConfig()

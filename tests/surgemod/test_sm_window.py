@@ -63,11 +63,15 @@ def test_the_flow_window_lies_on_dis_grid_and_gets_the_whole_frames_flow_inside_
     assert on_grid < 0.005 and on_grid < off_grid / 3, (on_grid, off_grid)
 
 
-def test_the_stabiliser_on_a_window_registers_and_moves_back_exactly_what_it_does_on_the_whole_frame() -> None:
+@pytest.mark.parametrize("interpolation", ["linear", "cubic"])
+def test_the_stabiliser_on_a_window_registers_and_moves_back_exactly_what_it_does_on_the_whole_frame(
+    interpolation: str,
+) -> None:
     clip = _poke_clip([(0.0, 0.0), (0.4, -0.3), (-0.25, 0.6)])
     organ = _organ()
     win = Window.around(organ, margin_px=32)
-    whole, part = Stabiliser(organ), Stabiliser(organ, window=win)
+    whole = Stabiliser(organ, interpolation=interpolation)
+    part = Stabiliser(organ, window=win, interpolation=interpolation)
     for frame in clip.iter_frames():
         back_whole, shift_whole = whole(frame)
         back_part, shift_part = part(frame)
@@ -75,7 +79,11 @@ def test_the_stabiliser_on_a_window_registers_and_moves_back_exactly_what_it_doe
         assert back_part.shape[:2] == win.hw
         inner = Window.around(organ, margin_px=4)  # the window's edge reflects what lies beyond it: look inside
         sub = Window(inner.y0 - win.y0, inner.y1 - win.y0, inner.x0 - win.x0, inner.x1 - win.x0)
-        assert np.array_equal(sub.crop(back_part), inner.crop(back_whole))
+        diff = np.abs(sub.crop(back_part).astype(int) - inner.crop(back_whole).astype(int))
+        if interpolation == "cubic":
+            assert not diff.any()
+        else:  # OpenCV's bilinear 8-bit path rounds a pixel here and there by one grey level, offset by offset
+            assert diff.max() <= 1 and (diff > 0).mean() < 1e-3, (diff.max(), (diff > 0).mean())
 
 
 def test_the_displacement_on_a_window_agrees_with_the_whole_frames_inside_the_mask() -> None:

@@ -53,9 +53,10 @@ class RobustConfig:
     :param lowpass_hz: cut-off of the causal low-pass on the force estimate (u, v), Hz; None: none.
         Footage slower than 2.5 × the cut-off per second is left unfiltered (nothing to remove).
     :param register_interpolation: how :class:`Stabiliser` resamples a frame it moves back: "linear"
-        (default), "cubic" or "lanczos". Measured, not assumed: on the paper-size realistic dataset (seed 0)
-        bilinear lifted CC on the norm from 0.902 (cubic, the earlier default) to 0.928, u from 0.840 to 0.897
-        and v from 0.830 to 0.858; Lanczos gave 0.929 at twice cubic's cost (bilinear: half of it).
+        (default), "cubic" or "lanczos". Measured, not assumed: on the paper-size realistic dataset, seeds
+        0, 1, 2, bilinear scored CC on the norm 0.928 / 0.921 / 0.891 against cubic's (the earlier default)
+        0.902 / 0.906 / 0.877, and u where it has signal 0.897 / 0.887 / 0.911 against 0.840 / 0.860 / 0.838;
+        Lanczos (seed 0) 0.929, at twice cubic's cost (bilinear: half of it).
     """
 
     global_motion: bool = True

@@ -40,6 +40,13 @@ Interpolation = Literal["linear", "cubic", "lanczos"]
 _INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}
 
 
+def _interpolation_flag(name: str) -> int:
+    """OpenCV's flag for an :data:`Interpolation` name; a ConfigError naming the choices for any other."""
+    if name not in _INTERPOLATION:
+        raise ConfigError("robust.register_interpolation", name, f"one of {', '.join(_INTERPOLATION)}")
+    return _INTERPOLATION[name]
+
+
 @dataclass(frozen=True, kw_only=True)
 class RobustConfig:
     """Robustness to real footage; every piece on by default (``RobustConfig.off()`` for an ablation).
@@ -56,7 +63,7 @@ class RobustConfig:
         (default), "cubic" or "lanczos". Measured, not assumed: on the paper-size realistic dataset, seeds
         0, 1, 2, bilinear scored CC on the norm 0.928 / 0.921 / 0.891 against cubic's (the earlier default)
         0.902 / 0.906 / 0.877, and u where it has signal 0.897 / 0.887 / 0.911 against 0.840 / 0.860 / 0.838;
-        Lanczos (seed 0) 0.929, at twice cubic's cost (bilinear: half of it).
+        Lanczos (seed 0) 0.929. Moving a 624 × 432 frame back costs 1.1 ms bilinear, 3.0 ms cubic, 16 ms Lanczos.
     """
 
     global_motion: bool = True
@@ -69,9 +76,7 @@ class RobustConfig:
     register_interpolation: Interpolation = "linear"
 
     def __post_init__(self) -> None:
-        if self.register_interpolation not in _INTERPOLATION:
-            raise ConfigError("robust.register_interpolation", self.register_interpolation,
-                              f"one of {', '.join(_INTERPOLATION)}")  # fmt: skip
+        _interpolation_flag(self.register_interpolation)
         if self.lowpass_hz is not None and not self.lowpass_hz > 0:
             raise ConfigError("robust.lowpass_hz", self.lowpass_hz, "a cut-off > 0 Hz, or None for no low-pass")
         if not 0 < self.specular_level <= 255:
@@ -191,9 +196,7 @@ class Stabiliser:
 
     def __init__(self, region: np.ndarray, *, min_px: int = 50, window: Window | None = None,
                  interpolation: Interpolation = "linear"):  # fmt: skip
-        if interpolation not in _INTERPOLATION:
-            raise ConfigError("robust.register_interpolation", interpolation, f"one of {', '.join(_INTERPOLATION)}")
-        self.interpolation = _INTERPOLATION[interpolation]
+        self.interpolation = _interpolation_flag(interpolation)
         self.window = window or Window.full(region.shape)
         # ECC looks only at the region, through a 5 px Gaussian and 3 px gradients: it runs on the region's
         # bounding box with room for those and the shift, and registers exactly as on the whole frame

@@ -274,9 +274,9 @@ def add_robust_arguments(p: Any, *, tool: bool = False) -> None:
                    help="cut-off of the causal low-pass on the force estimate (default 5 Hz: a poke and the 2 Hz pump "
                         "pass, per-frame flow noise does not)")  # fmt: skip
     g.add_argument("--no-lowpass", action="store_true", help="the force estimate frame by frame, unsmoothed")
-    g.add_argument("--register-interpolation", choices=list(_INTERPOLATION), default="linear",
-                   help="how a frame moved back onto the first is resampled (default linear: the best scores measured; "
-                        "cubic was the default before)")  # fmt: skip
+    g.add_argument("--register-interpolation", choices=list(_INTERPOLATION), default=RobustConfig.register_interpolation,
+                   help="how a frame moved back onto the first is resampled (default %(default)s: the best scores "
+                        "measured; cubic was the default before)")  # fmt: skip
     if tool:
         g.add_argument("--no-tool-detect", action="store_true",
                        help="without --tool-mask-video or --tool-colour, do not look for instruments (by default: "
